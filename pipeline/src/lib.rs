@@ -1,0 +1,1 @@
+//! marus-pipeline: the CPU vision and planning pipeline of the motion-aware sweep (paper Sec. II-B to II-E).
