@@ -1,4 +1,9 @@
 //! `marus`: the command-line interface of the motion-aware robotic ultrasound system.
+//!
+//! Each subcommand lives in its own module under `cli/`, with its arguments (the exact flags other
+//! tools depend on) and a `run` function.
+
+mod cli;
 
 use clap::{Parser, Subcommand};
 
@@ -10,9 +15,23 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
-enum Command {}
+enum Command {
+    /// Compound a tracked ultrasound sequence into a 3D volume (PLUS-compatible).
+    Compound(cli::compound::Args),
+    /// Plan a sweep from one RGB-D + IR camera frame: the drawn line, its normals, the probe poses.
+    Plan(cli::plan::Args),
+    /// Re-register the object from marker positions before and after a motion.
+    Register(cli::register::Args),
+    /// Hand-eye calibration: `base_from_camera` from paired points.
+    Calibrate(cli::calibrate::Args),
+}
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
-    match cli.command {}
+    match cli.command {
+        Command::Compound(args) => cli::compound::run(&args),
+        Command::Plan(args) => cli::plan::run(&args),
+        Command::Register(args) => cli::register::run(&args),
+        Command::Calibrate(args) => cli::calibrate::run(&args),
+    }
 }

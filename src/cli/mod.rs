@@ -1,0 +1,6 @@
+//! The subcommands of `marus`, one module each.
+
+pub mod calibrate;
+pub mod compound;
+pub mod plan;
+pub mod register;
