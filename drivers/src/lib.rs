@@ -1,1 +1,11 @@
-//! marus-drivers: the devices of the system behind role traits (robot, ultrasound, RGB-D camera, markers).
+//! marus-drivers: the devices of the system behind role traits ([`device`]): robot arm, ultrasound source,
+//! RGB-D camera, marker source. Implementations: the digital twin (`sim`), OpenIGTLink (`igtl`), ROS 1
+//! (`ros`: iiwa_stack, Azure Kinect) and replay of recordings. Drivers know the traits, never the controller.
+
+pub mod device;
+
+pub use device::{
+    Clock, ControlMode, DeviceError, MarkerObservation, MarkerSource, RgbdCamera, RgbdFrame, RobotArm,
+    RobotCommand, RobotState, SafetyLimits, SafetyViolation, Stamped, SystemClock, UltrasoundFrame,
+    UltrasoundSource, WorkspaceBox, Wrench,
+};
