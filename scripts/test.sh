@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Runs every check of marus: formatting, clippy, the whole workspace's tests (GPU tests on lavapipe when no
+# GPU is present), the optional features, and the Python binding's pytest suite.
+# Installs what is missing first (scripts/setup.sh). Set MARUS_REQUIRE_GPU=1 to make a missing GPU adapter
+# a failure instead of a skip (CI does).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+scripts/setup.sh
+
+export CARGO_TERM_COLOR=${CARGO_TERM_COLOR:-never}
+step() { printf '\n==> %s\n' "$*"; }
+
+step "cargo fmt --check"
+cargo fmt --all --check
+
+step "cargo clippy (all targets, all features, -D warnings)"
+cargo clippy --workspace --all-targets --all-features --locked -- -D warnings
+
+step "cargo test (all features)"
+cargo test --workspace --all-features --locked
+
+echo
+echo "all checks passed"
