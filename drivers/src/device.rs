@@ -11,7 +11,6 @@
 //!   camera: markers and surfaces in camera mm; base_from_camera from the hand-eye calibration
 //! ```
 
-use image::{ImageBuffer, Luma, RgbImage};
 use marus_engine::GrayImage;
 use marus_pipeline::CameraIntrinsics;
 use nalgebra::{Isometry3, Matrix4, Point3, Vector3};
@@ -208,21 +207,9 @@ pub trait UltrasoundSource: Send {
 // ---------------------------------------------------------------------------------------------------------
 // RGB-D camera
 
-/// A depth image: u16 millimetres along the optical axis, registered to colour, 0 = no reading.
-pub type DepthImage = ImageBuffer<Luma<u16>, Vec<u16>>;
-/// An infrared image (Kinect IR is 16-bit).
-pub type IrImage = ImageBuffer<Luma<u16>, Vec<u16>>;
-
-/// Colour, depth and infrared, all registered to the colour camera (same size).
-#[derive(Debug, Clone, PartialEq)]
-pub struct RgbdFrame {
-    /// Colour.
-    pub rgb: RgbImage,
-    /// Depth in mm.
-    pub depth_mm: DepthImage,
-    /// Infrared.
-    pub ir: IrImage,
-}
+// The frame type is the pipeline's (`marus_pipeline::images::RgbdFrame`: `rgb`, `depth` in mm registered to
+// colour with 0 = no reading, `ir`), so camera drivers hand the planner exactly what it consumes.
+pub use marus_pipeline::images::{DepthImage, IrImage, RgbdFrame};
 
 /// An RGB-D camera (Azure Kinect).
 pub trait RgbdCamera: Send {
