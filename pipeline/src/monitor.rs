@@ -1,0 +1,535 @@
+//! The object-motion monitor (paper Sec. II-E) as a pure, clock-driven state machine: fed with the
+//! marker positions of every camera frame and their acquisition times, it says when to stop, when
+//! the object is still again, and the re-registration to resume with (or to abort).
+//!
+//! ```text
+//!                 reference still window
+//!   Referencing ---------------------------> Tracking <---------------- resume ---+
+//!        |                                     |  end marker moved > 5 mm           |
+//!        |                                     v                                    |
+//!        |                              WaitingForStill --- still window --> re-register
+//!        |                                     ^   |  settle timeout               |
+//!        |     markers back in view            |   v                               | abort
+//!        +--> Lost (any marker unseen > 0.5 s)-+  Aborted <------------------------+
+//! ```
+//!
+//! Numbers (defaults of [`MonitorParams`]), and why:
+//! - **Motion**: an end marker's displacement from its reference, with its position the mean of
+//!   its last 3 observations, exceeds 5 mm (the paper's threshold). A single 30 Hz frame has an
+//!   along-ray noise of 1.5 mm, which makes 5 mm a 3.3 sigma event: two end markers at 30 Hz would
+//!   raise a false stop every few minutes; the 3-frame mean makes it 5.8 sigma (never in
+//!   practice) for 2 frames (67 ms) of extra latency.
+//! - **Onset**: walking back from the detection, the last time that marker's 3-frame mean was within
+//!   2 mm of its reference. Frames after the onset were taken while the object moved; the
+//!   controller resumes the sweep from the pose it had reached at the onset.
+//! - **Still**: over the last 1.0 s every marker has at least 10 observations spanning at least
+//!   0.8 s, its least-squares velocity is below 3 mm/s (the velocity estimate of 30 frames over
+//!   1 s has about 1 mm/s of noise), and no observation is farther than 6 mm from the window mean
+//!   (catches a jerk inside the window). The test must keep passing for 0.5 s more before the
+//!   window is used: the first window that passes can still contain the slow end of the motion
+//!   (a hand setting a limb down), which would bias the average by a few tenths of a mm. The window
+//!   means are the averaged positions used for the registration (30 frames: noise down by 5.5x).
+//!   An object creeping slower than 3 mm/s counts as still: each 5 mm of creep is then one stop and
+//!   re-registration.
+//! - **Lost**: a marker not seen for 0.5 s. While markers are lost nothing can be checked, so the
+//!   controller must stop; when all are back, the object may have moved meanwhile: the monitor
+//!   waits for stillness and re-registers as after a motion.
+//! - **Settle timeout**: no still window within 30 s of the detection ends the sweep.
+
+use std::collections::VecDeque;
+
+use nalgebra::{Isometry3, Point3, Vector3};
+
+use crate::registration::{Decision, MarkerNoise, Registration, RegistrationParams, register_markers};
+
+/// One marker in one camera frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MarkerSample {
+    /// The tracker's marker id.
+    pub id: u32,
+    /// Sphere centre in the camera frame, mm.
+    pub position_camera_mm: Point3<f64>,
+}
+
+/// Settings of the [`Monitor`]; see the module documentation for the defaults.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MonitorParams {
+    /// Every marker on the object, in the order used for the registration.
+    pub marker_ids: Vec<u32>,
+    /// The two markers at the line's ends, watched for motion.
+    pub end_marker_ids: Vec<u32>,
+    /// Displacement of an end marker that stops the sweep, mm.
+    pub motion_threshold_mm: f64,
+    /// Observations averaged for the motion test.
+    pub detection_frames: usize,
+    /// Displacement below which a marker still counts as at its reference (onset search), mm.
+    pub onset_threshold_mm: f64,
+    /// Length of the stillness window, s.
+    pub still_window_s: f64,
+    /// Fewest observations of each marker in the window.
+    pub min_still_frames: usize,
+    /// Largest marker speed that counts as still, mm/s.
+    pub still_speed_mm_s: f64,
+    /// Largest distance of an observation from its window mean, mm.
+    pub still_radius_mm: f64,
+    /// How long the still test must keep passing before the window is used, s: the first window
+    /// that passes can still hold the slow tail of the motion.
+    pub settle_s: f64,
+    /// A marker unseen for longer than this is lost, s.
+    pub lost_timeout_s: f64,
+    /// Longest wait for stillness after a motion, s.
+    pub settle_timeout_s: f64,
+    /// Noise of one observation (the averaging is accounted for by the monitor).
+    pub noise: MarkerNoise,
+    /// The re-registration settings (its noise fields are overwritten with `noise` and the window
+    /// counts).
+    pub registration: RegistrationParams,
+}
+
+impl MonitorParams {
+    /// Defaults for markers `marker_ids` of which `end_marker_ids` are the line's end markers.
+    pub fn new(marker_ids: Vec<u32>, end_marker_ids: Vec<u32>) -> Self {
+        Self {
+            marker_ids,
+            end_marker_ids,
+            motion_threshold_mm: 5.0,
+            detection_frames: 3,
+            onset_threshold_mm: 2.0,
+            still_window_s: 1.0,
+            min_still_frames: 10,
+            still_speed_mm_s: 3.0,
+            still_radius_mm: 6.0,
+            settle_s: 0.5,
+            lost_timeout_s: 0.5,
+            settle_timeout_s: 30.0,
+            noise: MarkerNoise::default(),
+            registration: RegistrationParams::default(),
+        }
+    }
+}
+
+/// Where the monitor is.
+#[derive(Debug, Clone, PartialEq)]
+pub enum MonitorState {
+    /// Waiting for a still window to take the reference positions.
+    Referencing,
+    /// Reference set; watching the end markers.
+    Tracking,
+    /// A motion was detected (or markers came back): waiting for a still window.
+    WaitingForStill {
+        /// When the motion (or the loss) began, s.
+        onset_s: f64,
+        /// When it was detected, s.
+        detected_s: f64,
+        /// Since when the still test has passed without interruption, s.
+        still_since_s: Option<f64>,
+    },
+    /// Some markers are not seen.
+    Lost {
+        /// Since when, s (the earliest last sighting of the missing markers).
+        since_s: f64,
+        /// Whether a reference existed when they were lost.
+        had_reference: bool,
+    },
+    /// The sweep must end (registration rejected or settle timeout); terminal.
+    Aborted,
+}
+
+/// The result of a re-registration after the object came to rest.
+#[derive(Debug, Clone)]
+pub struct Reregistration {
+    /// The registration (transform, `e_mc`, excluded markers, decision, expected path error).
+    pub registration: Registration,
+    /// Reference positions used (before), in `marker_ids` order, mm.
+    pub before_mm: Vec<Point3<f64>>,
+    /// Averaged positions after the motion, mm.
+    pub after_mm: Vec<Point3<f64>>,
+    /// When the motion began (use it for the breakpoint), s.
+    pub onset_s: f64,
+    /// When the object was found still (end of the still window), s.
+    pub still_s: f64,
+    /// The object's pose now relative to its pose at the first reference (camera frame):
+    /// every accepted `after_from_before` composed.
+    pub current_from_initial: Isometry3<f64>,
+}
+
+/// Why the monitor aborted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AbortReason {
+    /// The re-registration was rejected (inconsistent markers or `e_mc` too large).
+    RegistrationRejected,
+    /// The object did not come to rest within the settle timeout.
+    NotStill,
+    /// The registration could not be computed (degenerate markers).
+    RegistrationFailed,
+}
+
+/// What one observation changed.
+#[derive(Debug, Clone)]
+pub enum MonitorEvent {
+    /// Nothing new.
+    Nothing,
+    /// Reference positions taken (averaged over the still window).
+    ReferenceSet {
+        /// Time, s.
+        time_s: f64,
+    },
+    /// An end marker moved: stop the robot.
+    MotionDetected {
+        /// The marker that moved.
+        marker_id: u32,
+        /// Its displacement from the reference (3-frame mean), mm.
+        displacement_mm: f64,
+        /// Estimated start of the motion, s.
+        onset_s: f64,
+        /// Time of the detecting observation, s.
+        detected_s: f64,
+    },
+    /// Markers not seen for longer than the timeout: stop the robot.
+    MarkersLost {
+        /// The missing markers.
+        ids: Vec<u32>,
+        /// The earliest last sighting among them, s.
+        since_s: f64,
+    },
+    /// All markers are seen again; the monitor now waits for stillness and re-registers.
+    MarkersRecovered {
+        /// Time, s.
+        time_s: f64,
+    },
+    /// The object is still again and was re-registered: resume (new reference set) or abort.
+    Reregistered(Box<Reregistration>),
+    /// The sweep must end.
+    Aborted(AbortReason),
+}
+
+/// The monitor: feed every camera frame to [`Monitor::observe`] in time order.
+#[derive(Debug, Clone)]
+pub struct Monitor {
+    params: MonitorParams,
+    state: MonitorState,
+    history: Vec<VecDeque<(f64, Point3<f64>)>>,
+    last_seen_s: Vec<Option<f64>>,
+    reference: Option<Vec<Point3<f64>>>,
+    reference_frames: usize,
+    path_mm: Option<Vec<Point3<f64>>>,
+    current_from_initial: Isometry3<f64>,
+    started_s: Option<f64>,
+}
+
+/// Upper bound on the stored observations per marker (10 s at 30 Hz): keeps the window and onset
+/// search bounded whatever the caller feeds.
+const HISTORY_CAP: usize = 300;
+
+impl Monitor {
+    /// A monitor in [`MonitorState::Referencing`].
+    pub fn new(params: MonitorParams) -> Self {
+        let count = params.marker_ids.len();
+        Self {
+            params,
+            state: MonitorState::Referencing,
+            history: vec![VecDeque::new(); count],
+            last_seen_s: vec![None; count],
+            reference: None,
+            reference_frames: 0,
+            path_mm: None,
+            current_from_initial: Isometry3::identity(),
+            started_s: None,
+        }
+    }
+
+    /// The current state.
+    pub fn state(&self) -> &MonitorState {
+        &self.state
+    }
+
+    /// The reference marker positions (in `marker_ids` order), once set.
+    pub fn reference(&self) -> Option<&[Point3<f64>]> {
+        self.reference.as_deref()
+    }
+
+    /// The remaining sweep path in the current reference frame (camera, mm), used for the expected
+    /// path error of the next re-registration; the monitor maps it into each new object pose.
+    pub fn set_path(&mut self, path_mm: Vec<Point3<f64>>) {
+        self.path_mm = Some(path_mm);
+    }
+
+    /// The path as currently mapped.
+    pub fn path(&self) -> Option<&[Point3<f64>]> {
+        self.path_mm.as_deref()
+    }
+
+    /// One camera frame: the markers seen in it (unknown ids are ignored) at acquisition time
+    /// `time_s`. Call it for frames without markers too (an empty slice), so lost markers are noticed.
+    pub fn observe(&mut self, markers: &[MarkerSample], time_s: f64) -> MonitorEvent {
+        if self.state == MonitorState::Aborted || !time_s.is_finite() {
+            return MonitorEvent::Nothing;
+        }
+        self.started_s.get_or_insert(time_s);
+        for sample in markers {
+            if !sample.position_camera_mm.coords.iter().all(|c| c.is_finite()) {
+                continue;
+            }
+            if let Some(k) = self.params.marker_ids.iter().position(|&id| id == sample.id) {
+                let history = &mut self.history[k];
+                if history.back().is_some_and(|&(t, _)| t >= time_s) {
+                    continue; // out of order or duplicate
+                }
+                history.push_back((time_s, sample.position_camera_mm));
+                if history.len() > HISTORY_CAP {
+                    history.pop_front();
+                }
+                self.last_seen_s[k] = Some(time_s);
+            }
+        }
+
+        if let Some(event) = self.check_lost(time_s) {
+            return event;
+        }
+        match self.state.clone() {
+            MonitorState::Referencing => match self.still_window(time_s, f64::NEG_INFINITY) {
+                Some((means, frames)) => {
+                    self.reference = Some(means);
+                    self.reference_frames = frames;
+                    self.state = MonitorState::Tracking;
+                    MonitorEvent::ReferenceSet { time_s }
+                }
+                None => MonitorEvent::Nothing,
+            },
+            MonitorState::Tracking => self.check_motion(time_s),
+            MonitorState::WaitingForStill {
+                onset_s,
+                detected_s,
+                still_since_s,
+            } => match (self.still_window(time_s, onset_s), still_since_s) {
+                (Some((after, frames)), Some(since)) if time_s - since >= self.params.settle_s => {
+                    self.reregister(after, frames, onset_s, time_s)
+                }
+                (still, since) => {
+                    let still_since_s = if still.is_some() {
+                        since.or(Some(time_s))
+                    } else {
+                        None
+                    };
+                    if time_s - detected_s > self.params.settle_timeout_s {
+                        self.state = MonitorState::Aborted;
+                        return MonitorEvent::Aborted(AbortReason::NotStill);
+                    }
+                    self.state = MonitorState::WaitingForStill {
+                        onset_s,
+                        detected_s,
+                        still_since_s,
+                    };
+                    MonitorEvent::Nothing
+                }
+            },
+            MonitorState::Lost {
+                since_s,
+                had_reference,
+            } => {
+                let all_back = self.last_seen_s.iter().all(|seen| {
+                    seen.is_some_and(|t| time_s - t <= self.params.lost_timeout_s && t > since_s)
+                });
+                if all_back {
+                    self.state = if had_reference {
+                        MonitorState::WaitingForStill {
+                            onset_s: since_s,
+                            detected_s: time_s,
+                            still_since_s: None,
+                        }
+                    } else {
+                        MonitorState::Referencing
+                    };
+                    MonitorEvent::MarkersRecovered { time_s }
+                } else {
+                    MonitorEvent::Nothing
+                }
+            }
+            MonitorState::Aborted => MonitorEvent::Nothing,
+        }
+    }
+
+    fn check_lost(&mut self, time_s: f64) -> Option<MonitorEvent> {
+        if matches!(self.state, MonitorState::Lost { .. } | MonitorState::Aborted) {
+            return None;
+        }
+        let started = self.started_s.unwrap_or(time_s);
+        let timeout = self.params.lost_timeout_s;
+        let missing: Vec<(u32, f64)> = self
+            .params
+            .marker_ids
+            .iter()
+            .zip(&self.last_seen_s)
+            .filter_map(|(&id, seen)| {
+                let last = seen.unwrap_or(started);
+                (time_s - last > timeout).then_some((id, last))
+            })
+            .collect();
+        if missing.is_empty() {
+            return None;
+        }
+        let since_s = missing.iter().map(|m| m.1).fold(f64::INFINITY, f64::min);
+        self.state = MonitorState::Lost {
+            since_s,
+            had_reference: self.reference.is_some(),
+        };
+        Some(MonitorEvent::MarkersLost {
+            ids: missing.iter().map(|m| m.0).collect(),
+            since_s,
+        })
+    }
+
+    /// Mean of the last `detection_frames` observations of marker `k` ending at history index `end`.
+    fn recent_mean(&self, k: usize, end: usize) -> Option<Point3<f64>> {
+        let frames = self.params.detection_frames.max(1);
+        if end + 1 < frames {
+            return None;
+        }
+        let history = &self.history[k];
+        let sum: Vector3<f64> = (end + 1 - frames..=end).map(|i| history[i].1.coords).sum();
+        Some(Point3::from(sum / frames as f64))
+    }
+
+    fn check_motion(&mut self, time_s: f64) -> MonitorEvent {
+        let Some(reference) = self.reference.clone() else {
+            return MonitorEvent::Nothing;
+        };
+        for &id in &self.params.end_marker_ids {
+            let Some(k) = self.params.marker_ids.iter().position(|&m| m == id) else {
+                continue;
+            };
+            let Some(last) = self.history[k].len().checked_sub(1) else {
+                continue;
+            };
+            let Some(mean) = self.recent_mean(k, last) else {
+                continue;
+            };
+            let displacement_mm = (mean - reference[k]).norm();
+            if displacement_mm > self.params.motion_threshold_mm {
+                let onset_s = self.onset(k, &reference[k], last);
+                self.state = MonitorState::WaitingForStill {
+                    onset_s,
+                    detected_s: time_s,
+                    still_since_s: None,
+                };
+                return MonitorEvent::MotionDetected {
+                    marker_id: id,
+                    displacement_mm,
+                    onset_s,
+                    detected_s: time_s,
+                };
+            }
+        }
+        MonitorEvent::Nothing
+    }
+
+    /// The last time before `end` at which marker `k`'s recent mean was within the onset threshold
+    /// of its reference (the oldest stored observation if none is).
+    fn onset(&self, k: usize, reference: &Point3<f64>, end: usize) -> f64 {
+        let history = &self.history[k];
+        for i in (0..end).rev() {
+            if let Some(mean) = self.recent_mean(k, i)
+                && (mean - reference).norm() <= self.params.onset_threshold_mm
+            {
+                return history[i].0;
+            }
+        }
+        history.front().map_or(0.0, |h| h.0)
+    }
+
+    /// The window means of every marker if all are still over the window ending at `time_s` (and
+    /// starting after `not_before_s`), with the smallest observation count.
+    fn still_window(&self, time_s: f64, not_before_s: f64) -> Option<(Vec<Point3<f64>>, usize)> {
+        let window = self.params.still_window_s;
+        let start = (time_s - window).max(not_before_s);
+        if time_s - start < 0.8 * window {
+            return None;
+        }
+        let mut means = Vec::with_capacity(self.history.len());
+        let mut min_frames = usize::MAX;
+        for history in &self.history {
+            let samples: Vec<(f64, Point3<f64>)> =
+                history.iter().copied().filter(|(t, _)| *t > start).collect();
+            if samples.len() < self.params.min_still_frames.max(2) {
+                return None;
+            }
+            let (first, last) = (samples[0].0, samples[samples.len() - 1].0);
+            if last - first < 0.8 * window {
+                return None;
+            }
+            let n = samples.len() as f64;
+            let mean_t = samples.iter().map(|s| s.0).sum::<f64>() / n;
+            let mean_p: Vector3<f64> = samples.iter().map(|s| s.1.coords).sum::<Vector3<f64>>() / n;
+            let (mut stt, mut stp) = (0.0, Vector3::zeros());
+            for (t, p) in &samples {
+                stt += (t - mean_t) * (t - mean_t);
+                stp += (p.coords - mean_p) * (t - mean_t);
+            }
+            let velocity = if stt > 0.0 { stp / stt } else { Vector3::zeros() };
+            if velocity.norm() > self.params.still_speed_mm_s {
+                return None;
+            }
+            if samples
+                .iter()
+                .any(|(_, p)| (p.coords - mean_p).norm() > self.params.still_radius_mm)
+            {
+                return None;
+            }
+            means.push(Point3::from(mean_p));
+            min_frames = min_frames.min(samples.len());
+        }
+        Some((means, min_frames))
+    }
+
+    fn reregister(
+        &mut self,
+        after: Vec<Point3<f64>>,
+        frames: usize,
+        onset_s: f64,
+        time_s: f64,
+    ) -> MonitorEvent {
+        let Some(before) = self.reference.clone() else {
+            self.reference = Some(after);
+            self.reference_frames = frames;
+            self.state = MonitorState::Tracking;
+            return MonitorEvent::ReferenceSet { time_s };
+        };
+        let mut params = self.params.registration.clone();
+        params.noise_before = MarkerNoise {
+            frames_averaged: self.reference_frames,
+            ..self.params.noise
+        };
+        params.noise_after = MarkerNoise {
+            frames_averaged: frames,
+            ..self.params.noise
+        };
+        let Ok(registration) = register_markers(&before, &after, self.path_mm.as_deref(), &params) else {
+            self.state = MonitorState::Aborted;
+            return MonitorEvent::Aborted(AbortReason::RegistrationFailed);
+        };
+        if registration.decision == Decision::Resume {
+            self.current_from_initial = registration.after_from_before * self.current_from_initial;
+            if let Some(path) = &mut self.path_mm {
+                for p in path.iter_mut() {
+                    *p = registration.after_from_before * *p;
+                }
+            }
+            self.reference = Some(after.clone());
+            self.reference_frames = frames;
+            self.state = MonitorState::Tracking;
+        } else {
+            self.state = MonitorState::Aborted;
+        }
+        MonitorEvent::Reregistered(Box::new(Reregistration {
+            registration,
+            before_mm: before,
+            after_mm: after,
+            onset_s,
+            still_s: time_s,
+            current_from_initial: self.current_from_initial,
+        }))
+    }
+}
+
+#[cfg(test)]
+mod tests;
