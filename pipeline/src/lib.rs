@@ -2,8 +2,15 @@
 
 pub mod calibration;
 pub mod camera;
+pub mod depth;
+pub mod images;
+pub mod line;
+pub mod markers;
 pub mod monitor;
+pub mod normals;
 pub mod planning;
 pub mod registration;
+pub mod synthetic;
+pub mod vision;
 
 pub use camera::{CameraIntrinsics, DistortionModel};

@@ -1,0 +1,65 @@
+//! Benchmarks of the vision stages on a synthetic 1280x720 Azure Kinect frame: marker detection per IR
+//! frame (target < 5 ms, so the motion monitor keeps up with 30 Hz), the vision stages of `marus plan`
+//! (markers, end markers, line, 3D lift, normals) and the whole plan including the sweep planning
+//! (target well under 100 ms), and the renderer itself.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use marus_pipeline::CameraIntrinsics;
+use marus_pipeline::markers::{MarkerParams, detect_markers};
+use marus_pipeline::planning::{PlanningParams, plan_sweep};
+use marus_pipeline::synthetic::random::{SceneRanges, random_sweep_scene};
+use marus_pipeline::synthetic::{Rendered, Renderer, SensorModel};
+use marus_pipeline::vision::{VisionParams, extract_sweep_path};
+use nalgebra::Vector3;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn frame(occluded: bool) -> (CameraIntrinsics, Renderer, Rendered) {
+    let camera = CameraIntrinsics::azure_kinect_720p();
+    let renderer = Renderer::new(camera.clone());
+    let ranges = SceneRanges {
+        occluder_probability: if occluded { 1.0 } else { 0.0 },
+        ..SceneRanges::default()
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let sweep = random_sweep_scene(&mut rng, &ranges, &camera);
+    let rendered = renderer.render(&sweep.scene, &SensorModel::azure_kinect(), 7);
+    (camera, renderer, rendered)
+}
+
+fn benches(c: &mut Criterion) {
+    let (camera, renderer, rendered) = frame(false);
+    let frame = &rendered.frame;
+    let markers = MarkerParams::default();
+    c.bench_function("detect_markers 1280x720", |b| {
+        b.iter(|| detect_markers(&frame.ir, &frame.depth, &camera, &markers));
+    });
+    let params = VisionParams::default();
+    c.bench_function("vision stages 1280x720", |b| {
+        b.iter(|| extract_sweep_path(frame, &camera, &params).expect("the scene has a line"));
+    });
+    let planning = PlanningParams::default();
+    c.bench_function("plan 1280x720 (vision + planning)", |b| {
+        b.iter(|| {
+            let path = extract_sweep_path(frame, &camera, &params).expect("the scene has a line");
+            let normals: Vec<Vector3<f64>> = path.normals_camera.iter().map(|n| n.into_inner()).collect();
+            plan_sweep(&path.trajectory_camera_mm, &normals, &planning).expect("plannable")
+        });
+    });
+    let (_, _, occluded) = self::frame(true);
+    c.bench_function("vision stages 1280x720, probe occluding", |b| {
+        b.iter(|| extract_sweep_path(&occluded.frame, &camera, &params).expect("the scene has a line"));
+    });
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let sweep = random_sweep_scene(&mut rng, &SceneRanges::default(), &camera);
+    let sensor = SensorModel::azure_kinect();
+    let mut group = c.benchmark_group("synthetic");
+    group.sample_size(10);
+    group.bench_function("render 1280x720", |b| {
+        b.iter(|| renderer.render(&sweep.scene, &sensor, 1))
+    });
+    group.finish();
+}
+
+criterion_group!(vision, benches);
+criterion_main!(vision);
