@@ -8,11 +8,13 @@
 //! `marus compound` CLI, and from Python. The layers:
 //! - [`spaces`]: the coordinate spaces and the `a_from_b` naming rule;
 //! - [`image`], [`frame`]: the input (a u8 B-mode image plus its pose and bookkeeping);
-//! - [`geometry`], [`volume`]: the output lattice and the voxels on it.
+//! - [`geometry`], [`volume`]: the output lattice and the voxels on it;
+//! - [`io`]: PLUS sequences and configs, MetaImage/NRRD volumes, the PLUS transform repository.
 
 pub mod frame;
 pub mod geometry;
 pub mod image;
+pub mod io;
 pub mod spaces;
 pub mod volume;
 
