@@ -11,10 +11,15 @@
 //! - [`geometry`], [`volume`]: the output lattice and the voxels on it;
 //! - [`io`]: PLUS sequences and configs, MetaImage/NRRD volumes, the PLUS transform repository.
 
+pub mod backend;
+pub mod compound;
+pub mod cpu;
 pub mod frame;
 pub mod geometry;
+pub mod gpu;
 pub mod image;
 pub mod io;
+pub mod layout;
 pub mod spaces;
 pub mod volume;
 
@@ -22,3 +27,9 @@ pub use frame::{SegmentId, TrackedFrame};
 pub use geometry::{GeometryError, VolumeGeometry};
 pub use image::{GrayImage, ImageError};
 pub use volume::Volume;
+
+pub use backend::{BackendInfo, BackendKind};
+pub use compound::{
+    BackendChoice, CompoundConfig, CompoundError, CompoundResult, CompoundStats, Compounder, CompounderOptions,
+    Compounding, FrameOutcome, GeometrySpec, HoleFillingElement, Method, PixelMask, compound,
+};

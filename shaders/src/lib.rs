@@ -1,4 +1,90 @@
 //! The WGSL sources of the compounding engine, one kernel per file, embedded at compile time.
 //!
 //! Each kernel `shaders/<name>.wgsl` has a CPU mirror `engine/src/cpu/<name>.rs` and a pipeline labelled
-//! `"<name>"`; the two are written in the same shape so they can be compared line by line.
+//! `"<name>"`; the two are written in the same shape so they can be compared line by line. The splat
+//! kernels share `splat_common.wgsl` (structs, bindings 0..2, PLUS's fixed-point helpers), which is
+//! prepended to them here (WGSL has no includes).
+
+/// Helpers shared by the splat kernels (mirror: `engine/src/cpu/splat_common.rs`).
+pub const SPLAT_COMMON: &str = include_str!("../splat_common.wgsl");
+
+/// A kernel: its pipeline label and complete WGSL source.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Kernel {
+    /// Pipeline label and file stem.
+    pub name: &'static str,
+    /// The kernel's own file.
+    pub body: &'static str,
+    /// Whether `SPLAT_COMMON` goes in front.
+    pub uses_splat_common: bool,
+}
+
+impl Kernel {
+    /// The complete source handed to the shader compiler.
+    pub fn source(&self) -> String {
+        if self.uses_splat_common {
+            format!("{SPLAT_COMMON}\n{}", self.body)
+        } else {
+            self.body.to_string()
+        }
+    }
+}
+
+/// `compound_elect`: per pixel, bid for the voxels it reaches.
+pub const COMPOUND_ELECT: Kernel = Kernel {
+    name: "compound_elect",
+    body: include_str!("../compound_elect.wgsl"),
+    uses_splat_common: true,
+};
+
+/// `compound_splat`: per voxel leader, apply the frame's contributions in PLUS order.
+pub const COMPOUND_SPLAT: Kernel = Kernel {
+    name: "compound_splat",
+    body: include_str!("../compound_splat.wgsl"),
+    uses_splat_common: true,
+};
+
+/// `compound_vnn`: backward gather from the nearest frame plane.
+pub const COMPOUND_VNN: Kernel = Kernel {
+    name: "compound_vnn",
+    body: include_str!("../compound_vnn.wgsl"),
+    uses_splat_common: false,
+};
+
+/// `fill_holes`: resolve states to grey values and apply PLUS hole filling.
+pub const FILL_HOLES: Kernel = Kernel {
+    name: "fill_holes",
+    body: include_str!("../fill_holes.wgsl"),
+    uses_splat_common: false,
+};
+
+/// Every kernel.
+pub const ALL: [Kernel; 4] = [COMPOUND_ELECT, COMPOUND_SPLAT, COMPOUND_VNN, FILL_HOLES];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_shader_parses_and_validates_with_naga() {
+        for kernel in ALL {
+            let source = kernel.source();
+            let module = naga::front::wgsl::parse_str(&source)
+                .unwrap_or_else(|e| panic!("{}: {}", kernel.name, e.emit_to_string(&source)));
+            let mut validator = naga::valid::Validator::new(
+                naga::valid::ValidationFlags::all(),
+                naga::valid::Capabilities::all(),
+            );
+            validator
+                .validate(&module)
+                .unwrap_or_else(|e| panic!("{}: {}", kernel.name, e.emit_to_string(&source)));
+            assert_eq!(
+                module.entry_points.len(),
+                1,
+                "{}: one kernel per file",
+                kernel.name
+            );
+            assert_eq!(module.entry_points[0].name, "main");
+        }
+    }
+}

@@ -1,0 +1,196 @@
+//! The two backends behind one interface: the same kernels run on wgpu (WGSL) or on the CPU (rayon
+//! mirrors), chosen at run time. `auto` = hardware GPU, else wgpu's CPU adapter (lavapipe), else CPU.
+
+use crate::compound::CompoundError;
+use crate::compound::config::BackendChoice;
+use crate::compound::fill::FillTable;
+use crate::compound::mask::RowSegments;
+use crate::cpu::CpuKernels;
+use crate::gpu::GpuKernels;
+use crate::image::GrayImage;
+use crate::layout::{FillParams, SplatParams, VnnParams};
+
+/// Which kind of backend runs the kernels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BackendKind {
+    /// wgpu compute shaders.
+    Gpu,
+    /// rayon CPU mirrors.
+    Cpu,
+}
+
+/// The backend and adapter in use, for reports.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BackendInfo {
+    /// GPU or CPU.
+    pub kind: BackendKind,
+    /// Adapter name (`llvmpipe (LLVM ..)`, `NVIDIA H100`), or `rayon (N threads)`.
+    pub adapter: String,
+    /// Graphics API (`Vulkan`, `Metal`, ..), or `cpu`.
+    pub api: String,
+    /// Device type (`DiscreteGpu`, `Cpu`, ..).
+    pub device_type: String,
+}
+
+impl std::fmt::Display for BackendInfo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.kind {
+            BackendKind::Gpu => write!(f, "gpu: {} ({}, {})", self.adapter, self.api, self.device_type),
+            BackendKind::Cpu => write!(f, "cpu: {}", self.adapter),
+        }
+    }
+}
+
+/// Where a kept frame's pixels are: pool buffer and first u32 word.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameSlot {
+    /// Pool buffer index.
+    pub pool: u32,
+    /// First word (4 pixels per word) in that buffer.
+    pub word_offset: u32,
+}
+
+/// One kernel launch, in the order they must run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Dispatch {
+    /// `compound_elect` then `compound_splat` of one frame into one slab.
+    Splat {
+        /// The frame's pixels.
+        slot: FrameSlot,
+        /// Slab index.
+        slab: usize,
+        /// Parameters.
+        params: SplatParams,
+    },
+    /// `compound_vnn` of one frame over one slab.
+    Vnn {
+        /// The frame's pixels.
+        slot: FrameSlot,
+        /// Slab index.
+        slab: usize,
+        /// Parameters.
+        params: VnnParams,
+    },
+}
+
+/// What the compounder needs from a backend.
+pub trait Kernels {
+    /// Adapter description.
+    fn info(&self) -> &BackendInfo;
+    /// Largest storage binding, bytes.
+    fn max_binding_bytes(&self) -> u64;
+    /// Allocates the per-slab state (zeroed) and scratch buffers, and the hole-filling tables.
+    fn allocate(&mut self, dims: [u32; 3], slabs: &[[u32; 2]], fill: &FillTable)
+    -> Result<(), CompoundError>;
+    /// Copies a frame into the pool.
+    fn upload_frame(&mut self, image: &GrayImage) -> Result<FrameSlot, CompoundError>;
+    /// Bytes of frames kept.
+    fn frame_bytes(&self) -> u64;
+    /// Replaces the row table (all image sizes).
+    fn set_rows(&mut self, rows: &[RowSegments]) -> Result<(), CompoundError>;
+    /// Zeroes the volume state.
+    fn reset(&mut self) -> Result<(), CompoundError>;
+    /// Runs dispatches in order; returns the parameter bytes uploaded.
+    fn run(&mut self, dispatches: &[Dispatch]) -> Result<u64, CompoundError>;
+    /// Grey values of the whole volume (x fastest), hole-filled per `fill`.
+    fn resolve(&mut self, fill: &[FillParams]) -> Result<Vec<u8>, CompoundError>;
+    /// Voxel states of the whole volume.
+    fn states(&mut self) -> Result<Vec<u32>, CompoundError>;
+}
+
+/// The backend in use.
+#[allow(clippy::large_enum_variant)]
+pub enum Backend {
+    /// wgpu.
+    Gpu(Box<GpuKernels>),
+    /// rayon.
+    Cpu(CpuKernels),
+}
+
+impl Backend {
+    /// Creates the backend `choice` asks for.
+    pub fn create(choice: BackendChoice) -> Result<Self, CompoundError> {
+        match choice {
+            BackendChoice::Cpu => Ok(Self::Cpu(CpuKernels::new())),
+            BackendChoice::Gpu => GpuKernels::new().map(|g| Self::Gpu(Box::new(g))),
+            BackendChoice::Auto => Ok(match GpuKernels::new() {
+                Ok(g) => Self::Gpu(Box::new(g)),
+                Err(_) => Self::Cpu(CpuKernels::new()),
+            }),
+        }
+    }
+
+    fn inner(&self) -> &dyn Kernels {
+        match self {
+            Self::Gpu(g) => g.as_ref(),
+            Self::Cpu(c) => c,
+        }
+    }
+
+    fn inner_mut(&mut self) -> &mut dyn Kernels {
+        match self {
+            Self::Gpu(g) => g.as_mut(),
+            Self::Cpu(c) => c,
+        }
+    }
+}
+
+impl Kernels for Backend {
+    fn info(&self) -> &BackendInfo {
+        self.inner().info()
+    }
+    fn max_binding_bytes(&self) -> u64 {
+        self.inner().max_binding_bytes()
+    }
+    fn allocate(
+        &mut self,
+        dims: [u32; 3],
+        slabs: &[[u32; 2]],
+        fill: &FillTable,
+    ) -> Result<(), CompoundError> {
+        self.inner_mut().allocate(dims, slabs, fill)
+    }
+    fn upload_frame(&mut self, image: &GrayImage) -> Result<FrameSlot, CompoundError> {
+        self.inner_mut().upload_frame(image)
+    }
+    fn frame_bytes(&self) -> u64 {
+        self.inner().frame_bytes()
+    }
+    fn set_rows(&mut self, rows: &[RowSegments]) -> Result<(), CompoundError> {
+        self.inner_mut().set_rows(rows)
+    }
+    fn reset(&mut self) -> Result<(), CompoundError> {
+        self.inner_mut().reset()
+    }
+    fn run(&mut self, dispatches: &[Dispatch]) -> Result<u64, CompoundError> {
+        self.inner_mut().run(dispatches)
+    }
+    fn resolve(&mut self, fill: &[FillParams]) -> Result<Vec<u8>, CompoundError> {
+        self.inner_mut().resolve(fill)
+    }
+    fn states(&mut self) -> Result<Vec<u32>, CompoundError> {
+        self.inner_mut().states()
+    }
+}
+
+/// Packs u8 pixels into little-endian u32 words (4 pixels per word), zero-padded.
+pub fn pack_pixels(pixels: &[u8]) -> Vec<u32> {
+    pixels
+        .chunks(4)
+        .map(|c| {
+            let mut b = [0u8; 4];
+            b[..c.len()].copy_from_slice(c);
+            u32::from_le_bytes(b)
+        })
+        .collect()
+}
+
+/// Unpacks per-slab output words into the volume's bytes.
+pub fn unpack_slabs(words_per_slab: &[Vec<u32>], voxels_per_slab: &[usize]) -> Vec<u8> {
+    let total: usize = voxels_per_slab.iter().sum();
+    let mut out = Vec::with_capacity(total);
+    for (words, &n) in words_per_slab.iter().zip(voxels_per_slab) {
+        out.extend(words.iter().flat_map(|w| w.to_le_bytes()).take(n));
+    }
+    out
+}

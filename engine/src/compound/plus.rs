@@ -1,0 +1,155 @@
+//! PLUS `VolumeReconstruction` element -> [`CompoundConfig`] + output geometry, refusing what the
+//! engine does not implement (never silently ignoring it).
+
+use super::GeometrySpec;
+use super::config::{
+    CompoundConfig, Compounding, ConfigError, FanMask, HoleFillingElement, Method, PixelMask,
+    PlusOptimization,
+};
+use crate::geometry::VolumeGeometry;
+use crate::io::{
+    CompoundingMode, HoleFillingElement as PlusHoleFilling, HoleFillingType, Interpolation, Optimization,
+    PlusReconstructionConfig,
+};
+
+impl CompoundConfig {
+    /// The configuration PLUS's `vtkIGSIOVolumeReconstructor` reads from `plus`.
+    pub fn from_plus(plus: &PlusReconstructionConfig) -> Result<Self, ConfigError> {
+        if plus.compounding_mode == CompoundingMode::ImportanceMask {
+            return Err(ConfigError::Unsupported(
+                "CompoundingMode=IMPORTANCE_MASK (importance-mask compounding is not implemented)".into(),
+            ));
+        }
+        if plus.enable_fan_angles_auto_detect {
+            return Err(ConfigError::Unsupported(
+                "EnableFanAnglesAutoDetect=TRUE (per-frame fan angle detection is not implemented)".into(),
+            ));
+        }
+        if let Some(u) = plus.unrecognized.first() {
+            return Err(ConfigError::Unsupported(format!("unrecognised value {u:?}")));
+        }
+        let method = match plus.interpolation {
+            Interpolation::NearestNeighbor => Method::Nearest,
+            Interpolation::Linear => Method::Linear,
+        };
+        let compounding = match plus.compounding_mode {
+            CompoundingMode::Mean => Compounding::Mean,
+            CompoundingMode::Maximum => Compounding::Maximum,
+            CompoundingMode::Latest | CompoundingMode::ImportanceMask => Compounding::Latest,
+        };
+        let optimization = match plus.optimization {
+            Optimization::Full | Optimization::OpenCl => PlusOptimization::Full,
+            Optimization::Partial => PlusOptimization::Partial,
+            Optimization::None => PlusOptimization::None,
+        };
+        let clip_rectangle = match (plus.clip_rectangle_origin, plus.clip_rectangle_size) {
+            (origin, Some(size)) => Some((origin.unwrap_or([0, 0]), size)),
+            _ => None,
+        };
+        let fan = plus.fan_angles_deg.map(|angles_deg| FanMask {
+            angles_deg,
+            origin_px: plus.fan_origin_pixel.unwrap_or([0.0, 0.0]),
+            radius_start_px: plus.fan_radius_start_pixel.unwrap_or(0.0),
+            radius_stop_px: plus.fan_radius_stop_pixel.unwrap_or(500.0),
+        });
+        let hole_filling = if plus.fill_holes {
+            plus.hole_filling
+                .iter()
+                .map(hole_filling_element)
+                .collect::<Result<Vec<_>, _>>()?
+        } else {
+            Vec::new()
+        };
+        let config = Self {
+            method,
+            compounding,
+            mask: PixelMask {
+                clip_rectangle,
+                fan,
+                pixel_rejection_threshold: plus.pixel_rejection_threshold,
+            },
+            optimization,
+            hole_filling,
+            skip_interval: plus.skip_interval.max(1),
+            ..Self::default()
+        };
+        config.validate()?;
+        Ok(config)
+    }
+}
+
+fn hole_filling_element(e: &PlusHoleFilling) -> Result<HoleFillingElement, ConfigError> {
+    let size = u32::try_from(e.size).map_err(|_| ConfigError::Invalid {
+        name: "Size",
+        problem: format!("must be positive, got {}", e.size),
+    })?;
+    Ok(match e.kind {
+        HoleFillingType::Stick => HoleFillingElement::Stick {
+            length_limit: u32::try_from(e.stick_length_limit).map_err(|_| ConfigError::Invalid {
+                name: "StickLengthLimit",
+                problem: format!("must be positive, got {}", e.stick_length_limit),
+            })?,
+            sticks_to_use: u32::try_from(e.number_of_sticks_to_use).map_err(|_| ConfigError::Invalid {
+                name: "NumberOfSticksToUse",
+                problem: format!("must be positive, got {}", e.number_of_sticks_to_use),
+            })?,
+        },
+        HoleFillingType::NearestNeighbor => HoleFillingElement::NearestNeighbor {
+            size,
+            min_known_ratio: e.minimum_known_voxels_ratio,
+        },
+        HoleFillingType::Gaussian => HoleFillingElement::Gaussian {
+            size,
+            stdev: e.stdev,
+            min_known_ratio: e.minimum_known_voxels_ratio,
+        },
+        HoleFillingType::GaussianAccumulation => HoleFillingElement::GaussianAccumulation {
+            size,
+            stdev: e.stdev,
+            min_known_ratio: e.minimum_known_voxels_ratio,
+        },
+        HoleFillingType::DistanceWeightInverse => HoleFillingElement::DistanceWeightInverse {
+            size,
+            min_known_ratio: e.minimum_known_voxels_ratio,
+        },
+    })
+}
+
+/// The output lattice PLUS's `VolumeReconstructor` tool uses: always the automatic extent from the
+/// frames (it calls `SetOutputExtentFromFrameList`, overriding `OutputOrigin`/`OutputExtent`), unless
+/// `use_config_box` asks for the config's box (as PLUS's live `VirtualVolumeReconstructor` does).
+pub fn plus_geometry(
+    plus: &PlusReconstructionConfig,
+    use_config_box: bool,
+) -> Result<GeometrySpec, ConfigError> {
+    let spacing_mm = plus.output_spacing_mm.ok_or(ConfigError::Invalid {
+        name: "OutputSpacing",
+        problem: "is required".into(),
+    })?;
+    if use_config_box && let (Some(origin), Some(extent)) = (plus.output_origin_mm, plus.output_extent) {
+        let dims = [
+            extent[1] - extent[0] + 1,
+            extent[3] - extent[2] + 1,
+            extent[5] - extent[4] + 1,
+        ];
+        if dims.iter().any(|&d| d < 1) {
+            return Err(ConfigError::Invalid {
+                name: "OutputExtent",
+                problem: format!("empty extent {extent:?}"),
+            });
+        }
+        // Voxel (extent min) sits at origin + min * spacing.
+        let o = nalgebra::Vector3::from_fn(|a, _| origin[a] + f64::from(extent[2 * a]) * spacing_mm[a]);
+        let geometry = VolumeGeometry::new(o, spacing_mm.into(), dims.map(|d| d as u32)).map_err(|e| {
+            ConfigError::Invalid {
+                name: "OutputOrigin/OutputExtent/OutputSpacing",
+                problem: e.to_string(),
+            }
+        })?;
+        return Ok(GeometrySpec::Explicit(geometry));
+    }
+    Ok(GeometrySpec::Auto {
+        spacing_mm,
+        recompute_spacing_z: plus.recompute_output_spacing,
+    })
+}

@@ -1,0 +1,182 @@
+//! The CPU backend: rayon mirrors of the WGSL kernels, one module per shader, same names and shape, so
+//! any stage can be compared with the GPU's. It is also the reference the parity tests check against.
+
+pub mod compound_elect;
+pub mod compound_splat;
+pub mod compound_vnn;
+pub mod fill_holes;
+pub mod splat_common;
+
+use std::sync::atomic::{AtomicU32, Ordering};
+
+use crate::backend::{BackendInfo, BackendKind, Dispatch, FrameSlot, Kernels, pack_pixels, unpack_slabs};
+use crate::compound::CompoundError;
+use crate::compound::fill::FillTable;
+use crate::compound::mask::RowSegments;
+use crate::image::GrayImage;
+use crate::layout::{FillElement, FillParams, NO_LEADER, SplatParams, VnnParams};
+
+/// Volume state and kept frames in host memory.
+pub struct CpuKernels {
+    info: BackendInfo,
+    dims: [u32; 3],
+    slabs: Vec<[u32; 2]>,
+    state: Vec<Vec<AtomicU32>>,
+    scratch: Vec<Vec<AtomicU32>>,
+    pool: Vec<u32>,
+    rows: Vec<RowSegments>,
+    elements: Vec<FillElement>,
+    weights: Vec<u32>,
+}
+
+impl Default for CpuKernels {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl CpuKernels {
+    /// An empty CPU backend.
+    pub fn new() -> Self {
+        Self {
+            info: BackendInfo {
+                kind: BackendKind::Cpu,
+                adapter: format!("rayon ({} threads)", rayon::current_num_threads()),
+                api: "cpu".into(),
+                device_type: "Cpu".into(),
+            },
+            dims: [0; 3],
+            slabs: Vec::new(),
+            state: Vec::new(),
+            scratch: Vec::new(),
+            pool: Vec::new(),
+            rows: Vec::new(),
+            elements: Vec::new(),
+            weights: Vec::new(),
+        }
+    }
+
+    fn slab_voxels(&self, slab: [u32; 2]) -> usize {
+        (slab[1] - slab[0]) as usize * self.dims[0] as usize * self.dims[1] as usize
+    }
+
+    fn splat(&self, slab: usize, p: &SplatParams) {
+        compound_elect::compound_elect(p, &self.pool, &self.rows, &self.scratch[slab]);
+        compound_splat::compound_splat(p, &self.pool, &self.rows, &self.scratch[slab], &self.state[slab]);
+    }
+
+    fn vnn(&self, slab: usize, p: &VnnParams) {
+        compound_vnn::compound_vnn(p, &self.pool, &self.rows, &self.scratch[slab], &self.state[slab]);
+    }
+}
+
+fn plain(v: &[AtomicU32]) -> Vec<u32> {
+    v.iter().map(|a| a.load(Ordering::Relaxed)).collect()
+}
+
+impl Kernels for CpuKernels {
+    fn info(&self) -> &BackendInfo {
+        &self.info
+    }
+
+    fn max_binding_bytes(&self) -> u64 {
+        u64::MAX
+    }
+
+    fn allocate(
+        &mut self,
+        dims: [u32; 3],
+        slabs: &[[u32; 2]],
+        fill: &FillTable,
+    ) -> Result<(), CompoundError> {
+        self.dims = dims;
+        self.slabs = slabs.to_vec();
+        self.state = slabs
+            .iter()
+            .map(|&s| (0..self.slab_voxels(s)).map(|_| AtomicU32::new(0)).collect())
+            .collect();
+        self.scratch = slabs
+            .iter()
+            .map(|&s| {
+                (0..self.slab_voxels(s))
+                    .map(|_| AtomicU32::new(NO_LEADER))
+                    .collect()
+            })
+            .collect();
+        self.elements.clone_from(&fill.elements);
+        self.weights.clone_from(&fill.weights);
+        Ok(())
+    }
+
+    fn upload_frame(&mut self, image: &GrayImage) -> Result<FrameSlot, CompoundError> {
+        let word_offset = u32::try_from(self.pool.len()).map_err(|_| CompoundError::FrameMemory {
+            needed_bytes: self.pool.len() as u64 * 4,
+            cap_bytes: u64::from(u32::MAX) * 4,
+        })?;
+        self.pool.extend(pack_pixels(image.pixels()));
+        Ok(FrameSlot { pool: 0, word_offset })
+    }
+
+    fn frame_bytes(&self) -> u64 {
+        self.pool.len() as u64 * 4
+    }
+
+    fn set_rows(&mut self, rows: &[RowSegments]) -> Result<(), CompoundError> {
+        self.rows = rows.to_vec();
+        Ok(())
+    }
+
+    fn reset(&mut self) -> Result<(), CompoundError> {
+        for s in &self.state {
+            for a in s {
+                a.store(0, Ordering::Relaxed);
+            }
+        }
+        for s in &self.scratch {
+            for a in s {
+                a.store(NO_LEADER, Ordering::Relaxed);
+            }
+        }
+        Ok(())
+    }
+
+    fn run(&mut self, dispatches: &[Dispatch]) -> Result<u64, CompoundError> {
+        let mut bytes = 0u64;
+        for d in dispatches {
+            match d {
+                Dispatch::Splat { slab, params, .. } => {
+                    self.splat(*slab, params);
+                    bytes += std::mem::size_of::<SplatParams>() as u64;
+                }
+                Dispatch::Vnn { slab, params, .. } => {
+                    self.vnn(*slab, params);
+                    bytes += std::mem::size_of::<VnnParams>() as u64;
+                }
+            }
+        }
+        Ok(bytes)
+    }
+
+    fn resolve(&mut self, fill: &[FillParams]) -> Result<Vec<u8>, CompoundError> {
+        let states: Vec<Vec<u32>> = self.state.iter().map(|s| plain(s)).collect();
+        let empty: Vec<u32> = Vec::new();
+        let mut words = Vec::with_capacity(fill.len());
+        let mut counts = Vec::with_capacity(fill.len());
+        for (s, p) in fill.iter().enumerate() {
+            let view = fill_holes::SlabStates {
+                prev: if s > 0 { &states[s - 1] } else { &empty },
+                cur: &states[s],
+                next: states.get(s + 1).unwrap_or(&empty),
+            };
+            let mut out = vec![0u32; p.counts[1] as usize];
+            fill_holes::fill_holes(p, &view, &self.elements, &self.weights, &mut out);
+            words.push(out);
+            counts.push(self.slab_voxels(self.slabs[s]));
+        }
+        Ok(unpack_slabs(&words, &counts))
+    }
+
+    fn states(&mut self) -> Result<Vec<u32>, CompoundError> {
+        Ok(self.state.iter().flat_map(|s| plain(s)).collect())
+    }
+}

@@ -1,0 +1,203 @@
+//! Mirror of `shaders/splat_common.wgsl`: where a pixel lands and with which weights, in PLUS's
+//! fixed-point arithmetic (the functions keep the shader's names and shape).
+
+use crate::compound::mask::RowSegments;
+use crate::layout::{FIXED_ONE, SplatParams};
+
+/// Interpolation codes of `SplatParams::mode[0]`.
+pub const INTERPOLATION_LINEAR: u32 = 1;
+/// Compounding codes of `SplatParams::mode[1]`.
+pub const COMPOUNDING_MEAN: u32 = 0;
+/// MAXIMUM.
+pub const COMPOUNDING_MAX: u32 = 1;
+/// PLUS's trilinear MAXIMUM/LATEST only use corners with a weight of at least 1/8.
+pub const MIN_COMPOUND_WEIGHT: i32 = FIXED_ONE / 8;
+
+/// The fixed-point volume position of pixel (x, y).
+#[inline]
+pub fn pixel_position(p: &SplatParams, x: i32, y: i32) -> [i32; 3] {
+    let mut out = [0i32; 3];
+    for (axis, o) in out.iter_mut().enumerate() {
+        *o = p.volume_from_image_t[axis]
+            .wrapping_add(y.wrapping_mul(p.volume_from_image_y[axis]))
+            .wrapping_add(x.wrapping_mul(p.volume_from_image_x[axis]));
+    }
+    out
+}
+
+/// Nearest voxel of a position if it is inside the volume (PLUS's `fixed::round`).
+#[inline]
+pub fn nearest_voxel(p: &SplatParams, pos: [i32; 3]) -> Option<[i32; 3]> {
+    let v = [
+        (pos[0] + FIXED_ONE / 2) >> 14,
+        (pos[1] + FIXED_ONE / 2) >> 14,
+        (pos[2] + FIXED_ONE / 2) >> 14,
+    ];
+    let inside = (0..3).all(|a| v[a] >= 0 && v[a] < p.dims[a] as i32);
+    inside.then_some(v)
+}
+
+/// The lower corner and fractions of the trilinear cell of a position if all 8 corners are inside
+/// (PLUS's bounds test: floor >= 0 and ceil <= last index).
+#[inline]
+pub fn linear_cell(p: &SplatParams, pos: [i32; 3]) -> Option<([i32; 3], [i32; 3])> {
+    let base = [pos[0] >> 14, pos[1] >> 14, pos[2] >> 14];
+    let frac = [
+        pos[0] & (FIXED_ONE - 1),
+        pos[1] & (FIXED_ONE - 1),
+        pos[2] & (FIXED_ONE - 1),
+    ];
+    let inside = (0..3).all(|a| base[a] >= 0 && base[a] + i32::from(frac[a] != 0) < p.dims[a] as i32);
+    inside.then_some((base, frac))
+}
+
+/// PLUS's `fixed * fixed` (`fast_multiply`).
+#[inline]
+pub fn fixed_mul(a: i32, b: i32) -> i32 {
+    (a * b + FIXED_ONE / 2) >> 14
+}
+
+/// The 8 trilinear weights in PLUS's corner order: bit 2 = x side, bit 1 = y side, bit 0 = z side.
+#[inline]
+pub fn corner_weights(frac: [i32; 3]) -> [i32; 8] {
+    let [fx, fy, fz] = frac;
+    let (rx, ry, rz) = (FIXED_ONE - fx, FIXED_ONE - fy, FIXED_ONE - fz);
+    let ryrz = fixed_mul(ry, rz);
+    let ryfz = fixed_mul(ry, fz);
+    let fyrz = fixed_mul(fy, rz);
+    let fyfz = fixed_mul(fy, fz);
+    [
+        fixed_mul(rx, ryrz),
+        fixed_mul(rx, ryfz),
+        fixed_mul(rx, fyrz),
+        fixed_mul(rx, fyfz),
+        fixed_mul(fx, ryrz),
+        fixed_mul(fx, ryfz),
+        fixed_mul(fx, fyrz),
+        fixed_mul(fx, fyfz),
+    ]
+}
+
+/// The voxel of corner `j` of a cell.
+#[inline]
+pub fn corner_voxel(base: [i32; 3], j: usize) -> [i32; 3] {
+    [
+        base[0] + ((j >> 2) & 1) as i32,
+        base[1] + ((j >> 1) & 1) as i32,
+        base[2] + (j & 1) as i32,
+    ]
+}
+
+/// Whether a corner weight takes part: every non-zero weight for MEAN, at least 1/8 otherwise.
+#[inline]
+pub fn corner_used(p: &SplatParams, weight: i32) -> bool {
+    if p.mode[1] == COMPOUNDING_MEAN {
+        weight != 0
+    } else {
+        weight >= MIN_COMPOUND_WEIGHT
+    }
+}
+
+/// Slab-local index of a voxel, or `None` outside this slab.
+#[inline]
+pub fn slab_index(p: &SplatParams, v: [i32; 3]) -> Option<usize> {
+    let z = v[2] as u32;
+    (z >= p.slab[0] && z < p.slab[1]).then(|| {
+        ((z - p.slab[0]) as usize * p.dims[1] as usize + v[1] as usize) * p.dims[0] as usize + v[0] as usize
+    })
+}
+
+/// Pixel value at (x, y) of the frame stored from word `p.image[2]` of the pool.
+#[inline]
+pub fn pixel_value(p: &SplatParams, pool: &[u32], x: i32, y: i32) -> u32 {
+    let index = p.image[2] as usize * 4 + y as usize * p.image[0] as usize + x as usize;
+    (pool[index / 4] >> ((index % 4) * 8)) & 0xFF
+}
+
+/// Row `y` of the frame's row table.
+#[inline]
+pub fn row_segments(p: &SplatParams, rows: &[RowSegments], y: i32) -> RowSegments {
+    rows[p.image[3] as usize + y as usize]
+}
+
+/// PLUS's `(num / a)` in `fixed`, rounded to the nearest grey level: `fixed::divide` rounds the
+/// quotient half-to-even to 2^-14, then `Round` rounds that half up. Exact in u32.
+#[inline]
+pub fn fixed_divide_round(num: u32, a: u32) -> u32 {
+    let q0 = num / a;
+    let r0 = num % a;
+    let r1 = r0 << 7;
+    let q1 = r1 / a;
+    let r2 = (r1 % a) << 7;
+    let q2 = r2 / a;
+    let rem = r2 % a;
+    let mut fixed = (q0 << 14) | (q1 << 7) | q2;
+    if 2 * rem > a || (2 * rem == a && (fixed & 1) == 1) {
+        fixed += 1;
+    }
+    (fixed + 8192) >> 14
+}
+
+/// One nearest-neighbour contribution (PLUS `vtkFreehand2OptimizedNNHelper`), on (value, acc).
+#[inline]
+pub fn apply_nearest(p: &SplatParams, out: &mut u32, acc: &mut u32, value: u32) {
+    match p.mode[1] {
+        COMPOUNDING_MEAN => {
+            if *acc <= 65279 {
+                let new_acc = *acc + 256;
+                *out = (value * 256 + *out * *acc) / new_acc;
+                *acc = new_acc;
+            } else {
+                // PLUS's overflow path: recursive filter with weights 1/256 and 255/256 (exact in f64).
+                *out = (value + 255 * *out) >> 8;
+            }
+        }
+        COMPOUNDING_MAX => {
+            if value > *out {
+                *out = value;
+            }
+            *acc = if p.mode[3] & 1 == 1 {
+                (*acc + 256).min(65535)
+            } else {
+                256
+            };
+        }
+        _ => {
+            *out = value;
+            *acc = if p.mode[3] & 1 == 1 {
+                (*acc + 256).min(65535)
+            } else {
+                256
+            };
+        }
+    }
+}
+
+/// One trilinear contribution with fixed-point weight `w` (PLUS `vtkTrilinearInterpolation`, F = fixed).
+#[inline]
+pub fn apply_linear(p: &SplatParams, out: &mut u32, acc: &mut u32, value: u32, w: u32) {
+    match p.mode[1] {
+        COMPOUNDING_MEAN => {
+            let r = *acc * 64; // fixed(acc / 256)
+            let a = w + r;
+            let num = w * value + r * *out;
+            *out = fixed_divide_round(num, a);
+            let scaled = a * 256;
+            *acc = if scaled < (65535 << 14) {
+                (scaled + 8192) >> 14
+            } else {
+                65535
+            };
+        }
+        COMPOUNDING_MAX => {
+            if value > *out {
+                *out = value;
+                *acc = (w * 256 + 8192) >> 14;
+            }
+        }
+        _ => {
+            *out = value;
+            *acc = (w * 256 + 8192) >> 14;
+        }
+    }
+}

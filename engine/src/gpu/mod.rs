@@ -1,0 +1,612 @@
+//! The GPU backend: the WGSL kernels of `marus-shaders` on wgpu.
+//!
+//! Buffers (every one within `max_storage_buffer_binding_size`):
+//! - frame pool: kept frames, 4 pixels per u32 word, in as many buffers as needed (a frame never
+//!   straddles two); uploaded once per frame, re-read by every replay;
+//! - row table: the pixel mask rows of every image size;
+//! - per slab: `state` (grey << 16 | accumulation), `scratch` (leader bids or VNN distances, zeroed),
+//!   `out` (packed u8 grey values of the snapshot);
+//! - a uniform buffer of per-dispatch parameters, addressed with dynamic offsets.
+
+use std::collections::HashMap;
+
+use wgpu::util::DeviceExt;
+
+use crate::backend::{BackendInfo, BackendKind, Dispatch, FrameSlot, Kernels, pack_pixels, unpack_slabs};
+use crate::compound::CompoundError;
+use crate::compound::fill::FillTable;
+use crate::compound::mask::RowSegments;
+use crate::image::GrayImage;
+use crate::layout::{FillParams, VnnParams};
+
+/// Largest pool buffer, bytes (also capped by the device binding limit).
+const POOL_BUFFER_BYTES: u64 = 256 << 20;
+/// Parameter blocks per submission.
+const DISPATCHES_PER_SUBMIT: usize = 2048;
+
+struct Slab {
+    voxels: u64,
+    state: wgpu::Buffer,
+    scratch: wgpu::Buffer,
+    out: wgpu::Buffer,
+}
+
+/// wgpu device, pipelines and buffers.
+pub struct GpuKernels {
+    info: BackendInfo,
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    max_binding: u64,
+    param_stride: u64,
+    frame_layout: wgpu::BindGroupLayout,
+    fill_layout: wgpu::BindGroupLayout,
+    elect: wgpu::ComputePipeline,
+    splat: wgpu::ComputePipeline,
+    vnn: wgpu::ComputePipeline,
+    fill: wgpu::ComputePipeline,
+    pool: Vec<wgpu::Buffer>,
+    pool_used_words: Vec<u64>,
+    pool_capacity_words: u64,
+    rows: Option<wgpu::Buffer>,
+    params: Option<(wgpu::Buffer, u64)>,
+    slabs: Vec<Slab>,
+    elements: Option<wgpu::Buffer>,
+    weights: Option<wgpu::Buffer>,
+    bind_groups: HashMap<(u32, usize), wgpu::BindGroup>,
+    frame_bytes: u64,
+    errors: std::sync::Arc<std::sync::Mutex<Option<String>>>,
+}
+
+fn gpu_error(e: impl std::fmt::Display) -> CompoundError {
+    CompoundError::Gpu(e.to_string())
+}
+
+fn storage_entry(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Storage { read_only },
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }
+}
+
+fn uniform_entry(size: u64) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding: 0,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Uniform,
+            has_dynamic_offset: true,
+            min_binding_size: wgpu::BufferSize::new(size),
+        },
+        count: None,
+    }
+}
+
+/// Picks the adapter `auto`/`gpu` uses: a hardware adapter, else the fallback (CPU) adapter.
+fn pick_adapter(instance: &wgpu::Instance) -> Result<wgpu::Adapter, CompoundError> {
+    let hardware = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+        power_preference: wgpu::PowerPreference::HighPerformance,
+        force_fallback_adapter: false,
+        compatible_surface: None,
+        ..Default::default()
+    }));
+    if let Ok(a) = hardware
+        && a.get_info().device_type != wgpu::DeviceType::Cpu
+    {
+        return Ok(a);
+    }
+    pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+        power_preference: wgpu::PowerPreference::HighPerformance,
+        force_fallback_adapter: true,
+        compatible_surface: None,
+        ..Default::default()
+    }))
+    .or_else(|fallback_error| {
+        // Some drivers expose lavapipe only as a normal adapter of type Cpu.
+        pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()))
+            .into_iter()
+            .next()
+            .ok_or_else(|| CompoundError::NoAdapter(fallback_error.to_string()))
+    })
+}
+
+impl GpuKernels {
+    /// Opens the adapter `auto` would pick and builds the pipelines.
+    pub fn new() -> Result<Self, CompoundError> {
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
+            backends: wgpu::Backends::all(),
+            ..wgpu::InstanceDescriptor::new_without_display_handle()
+        });
+        let adapter = pick_adapter(&instance)?;
+        let adapter_info = adapter.get_info();
+        let adapter_limits = adapter.limits();
+        // The kernels need at most 6 storage buffers per stage (the default 8 covers it); take the
+        // adapter's largest bindings so that slabs are as few as possible.
+        let limits = wgpu::Limits {
+            max_storage_buffer_binding_size: adapter_limits.max_storage_buffer_binding_size,
+            max_buffer_size: adapter_limits.max_buffer_size,
+            ..wgpu::Limits::default()
+        };
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("marus-engine"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits.clone(),
+            ..Default::default()
+        }))
+        .map_err(|e| CompoundError::NoAdapter(e.to_string()))?;
+        // Validation or out-of-memory errors become CompoundError::Gpu instead of a panic.
+        let errors = std::sync::Arc::new(std::sync::Mutex::new(None::<String>));
+        let sink = errors.clone();
+        device.on_uncaptured_error(std::sync::Arc::new(move |e: wgpu::Error| {
+            if let Ok(mut slot) = sink.lock() {
+                slot.get_or_insert_with(|| e.to_string());
+            }
+        }));
+        let max_binding = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        let alignment = u64::from(limits.min_uniform_buffer_offset_alignment);
+        let param_stride = (std::mem::size_of::<VnnParams>() as u64).div_ceil(alignment) * alignment;
+
+        let frame_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("frame"),
+            entries: &[
+                uniform_entry(std::mem::size_of::<VnnParams>() as u64),
+                storage_entry(1, true),
+                storage_entry(2, true),
+                storage_entry(3, false),
+                storage_entry(4, false),
+            ],
+        });
+        let fill_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("fill_holes"),
+            entries: &[
+                uniform_entry(std::mem::size_of::<FillParams>() as u64),
+                storage_entry(1, true),
+                storage_entry(2, true),
+                storage_entry(3, true),
+                storage_entry(4, true),
+                storage_entry(5, true),
+                storage_entry(6, false),
+            ],
+        });
+        let pipeline = |kernel: marus_shaders::Kernel, layout: &wgpu::BindGroupLayout| {
+            let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(kernel.name),
+                source: wgpu::ShaderSource::Wgsl(kernel.source().into()),
+            });
+            let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some(kernel.name),
+                bind_group_layouts: &[Some(layout)],
+                immediate_size: 0,
+            });
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(kernel.name),
+                layout: Some(&pipeline_layout),
+                module: &module,
+                entry_point: Some("main"),
+                compilation_options: wgpu::PipelineCompilationOptions::default(),
+                cache: None,
+            })
+        };
+        let elect = pipeline(marus_shaders::COMPOUND_ELECT, &frame_layout);
+        let splat = pipeline(marus_shaders::COMPOUND_SPLAT, &frame_layout);
+        let vnn = pipeline(marus_shaders::COMPOUND_VNN, &frame_layout);
+        let fill = pipeline(marus_shaders::FILL_HOLES, &fill_layout);
+        let info = BackendInfo {
+            kind: BackendKind::Gpu,
+            adapter: adapter_info.name.clone(),
+            api: format!("{:?}", adapter_info.backend),
+            device_type: format!("{:?}", adapter_info.device_type),
+        };
+        Ok(Self {
+            info,
+            device,
+            queue,
+            max_binding,
+            param_stride,
+            frame_layout,
+            fill_layout,
+            elect,
+            splat,
+            vnn,
+            fill,
+            pool: Vec::new(),
+            pool_used_words: Vec::new(),
+            pool_capacity_words: POOL_BUFFER_BYTES.min(max_binding) / 4,
+            rows: None,
+            params: None,
+            slabs: Vec::new(),
+            elements: None,
+            weights: None,
+            bind_groups: HashMap::new(),
+            frame_bytes: 0,
+            errors,
+        })
+        .and_then(|k| k.check().map(|()| k))
+    }
+
+    /// The first error the device reported, if any.
+    fn check(&self) -> Result<(), CompoundError> {
+        match self.errors.lock().map(|mut e| e.take()) {
+            Ok(Some(e)) => Err(CompoundError::Gpu(e)),
+            _ => Ok(()),
+        }
+    }
+
+    fn storage_buffer(&self, label: &str, bytes: u64) -> wgpu::Buffer {
+        self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: bytes.max(16).div_ceil(16) * 16,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        })
+    }
+
+    fn params_buffer(&mut self, blocks: usize) -> wgpu::Buffer {
+        let needed = blocks as u64 * self.param_stride;
+        if let Some((buffer, size)) = &self.params
+            && *size >= needed
+        {
+            return buffer.clone();
+        }
+        let size = needed.next_power_of_two().max(self.param_stride * 64);
+        let buffer = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("dispatch params"),
+            size,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        self.params = Some((buffer.clone(), size));
+        self.bind_groups.clear();
+        buffer
+    }
+
+    fn frame_bind_group(
+        &mut self,
+        pool: u32,
+        slab: usize,
+        params: &wgpu::Buffer,
+    ) -> Result<wgpu::BindGroup, CompoundError> {
+        if let Some(bg) = self.bind_groups.get(&(pool, slab)) {
+            return Ok(bg.clone());
+        }
+        let rows = self
+            .rows
+            .as_ref()
+            .ok_or_else(|| gpu_error("row table not uploaded"))?;
+        let s = &self.slabs[slab];
+        let bg = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("frame"),
+            layout: &self.frame_layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                        buffer: params,
+                        offset: 0,
+                        size: wgpu::BufferSize::new(std::mem::size_of::<VnnParams>() as u64),
+                    }),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: self.pool[pool as usize].as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: rows.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 3,
+                    resource: s.scratch.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 4,
+                    resource: s.state.as_entire_binding(),
+                },
+            ],
+        });
+        self.bind_groups.insert((pool, slab), bg.clone());
+        Ok(bg)
+    }
+
+    fn read_back(&self, buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<u32>, CompoundError> {
+        let size = bytes.div_ceil(4) * 4;
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("readback"),
+            size: size.max(4),
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut encoder = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("readback"),
+            });
+        encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
+        self.queue.submit([encoder.finish()]);
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.slice(..size).map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(gpu_error)?;
+        rx.recv().map_err(gpu_error)?.map_err(gpu_error)?;
+        let data = staging.slice(..size).get_mapped_range().map_err(gpu_error)?;
+        let words = bytemuck::cast_slice::<u8, u32>(&data).to_vec();
+        drop(data);
+        staging.unmap();
+        Ok(words)
+    }
+}
+
+impl Kernels for GpuKernels {
+    fn info(&self) -> &BackendInfo {
+        &self.info
+    }
+
+    fn max_binding_bytes(&self) -> u64 {
+        self.max_binding
+    }
+
+    fn allocate(
+        &mut self,
+        dims: [u32; 3],
+        slabs: &[[u32; 2]],
+        fill: &FillTable,
+    ) -> Result<(), CompoundError> {
+        let plane = u64::from(dims[0]) * u64::from(dims[1]);
+        self.slabs = slabs
+            .iter()
+            .map(|s| {
+                let voxels = u64::from(s[1] - s[0]) * plane;
+                Slab {
+                    voxels,
+                    state: self.storage_buffer("state", voxels * 4),
+                    scratch: self.storage_buffer("scratch", voxels * 4),
+                    out: self.storage_buffer("out", voxels.div_ceil(4) * 4),
+                }
+            })
+            .collect();
+        let elements: Vec<u32> = fill
+            .elements
+            .iter()
+            .flat_map(|e| [e.kind, e.a, e.b, e.c])
+            .chain([0; 4])
+            .collect();
+        let weights: Vec<u32> = fill.weights.iter().copied().chain([0; 4]).collect();
+        let init = |label, data: &[u32]| {
+            self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents: bytemuck::cast_slice(data),
+                usage: wgpu::BufferUsages::STORAGE,
+            })
+        };
+        self.elements = Some(init("fill elements", &elements));
+        self.weights = Some(init("fill weights", &weights));
+        self.bind_groups.clear();
+        Ok(())
+    }
+
+    fn upload_frame(&mut self, image: &GrayImage) -> Result<FrameSlot, CompoundError> {
+        let words = pack_pixels(image.pixels());
+        let n = words.len() as u64;
+        if n > self.pool_capacity_words {
+            return Err(gpu_error(format!(
+                "a {}x{} frame does not fit one storage binding of {} bytes",
+                image.width(),
+                image.height(),
+                self.pool_capacity_words * 4
+            )));
+        }
+        let fits = self
+            .pool_used_words
+            .last()
+            .is_some_and(|&used| used + n <= self.pool_capacity_words);
+        if !fits {
+            let buffer = self.storage_buffer("frame pool", self.pool_capacity_words * 4);
+            self.pool.push(buffer);
+            self.pool_used_words.push(0);
+        }
+        let index = self.pool.len() - 1;
+        let offset = self.pool_used_words[index];
+        self.queue
+            .write_buffer(&self.pool[index], offset * 4, bytemuck::cast_slice(&words));
+        self.pool_used_words[index] += n;
+        self.frame_bytes += n * 4;
+        Ok(FrameSlot {
+            pool: index as u32,
+            word_offset: offset as u32,
+        })
+    }
+
+    fn frame_bytes(&self) -> u64 {
+        self.frame_bytes
+    }
+
+    fn set_rows(&mut self, rows: &[RowSegments]) -> Result<(), CompoundError> {
+        self.rows = Some(self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("row table"),
+            contents: bytemuck::cast_slice(rows),
+            usage: wgpu::BufferUsages::STORAGE,
+        }));
+        self.bind_groups.clear();
+        Ok(())
+    }
+
+    fn reset(&mut self) -> Result<(), CompoundError> {
+        let mut encoder = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("reset") });
+        for s in &self.slabs {
+            encoder.clear_buffer(&s.state, 0, None);
+            encoder.clear_buffer(&s.scratch, 0, None);
+        }
+        self.queue.submit([encoder.finish()]);
+        Ok(())
+    }
+
+    fn run(&mut self, dispatches: &[Dispatch]) -> Result<u64, CompoundError> {
+        let mut uploaded = 0;
+        for chunk in dispatches.chunks(DISPATCHES_PER_SUBMIT) {
+            let params_buffer = self.params_buffer(chunk.len());
+            let stride = self.param_stride as usize;
+            let mut bytes = vec![0u8; chunk.len() * stride];
+            for (i, d) in chunk.iter().enumerate() {
+                let block = match d {
+                    Dispatch::Splat { params, .. } => bytemuck::bytes_of(params),
+                    Dispatch::Vnn { params, .. } => bytemuck::bytes_of(params),
+                };
+                bytes[i * stride..i * stride + block.len()].copy_from_slice(block);
+            }
+            self.queue.write_buffer(&params_buffer, 0, &bytes);
+            uploaded += bytes.len() as u64;
+            let mut groups = Vec::with_capacity(chunk.len());
+            for d in chunk {
+                let (slot, slab) = match d {
+                    Dispatch::Splat { slot, slab, .. } | Dispatch::Vnn { slot, slab, .. } => (*slot, *slab),
+                };
+                groups.push(self.frame_bind_group(slot.pool, slab, &params_buffer)?);
+            }
+            let mut encoder = self
+                .device
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("compound"),
+                });
+            {
+                let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some("compound"),
+                    timestamp_writes: None,
+                });
+                for (i, (d, bg)) in chunk.iter().zip(&groups).enumerate() {
+                    let offset = (i * stride) as u32;
+                    match d {
+                        Dispatch::Splat { params, .. } => {
+                            let x = params.image[0].div_ceil(64);
+                            let y = params.image[1];
+                            pass.set_bind_group(0, bg, &[offset]);
+                            pass.set_pipeline(&self.elect);
+                            pass.dispatch_workgroups(x, y, 1);
+                            pass.set_pipeline(&self.splat);
+                            pass.dispatch_workgroups(x, y, 1);
+                        }
+                        Dispatch::Vnn { params, .. } => {
+                            pass.set_bind_group(0, bg, &[offset]);
+                            pass.set_pipeline(&self.vnn);
+                            pass.dispatch_workgroups(
+                                params.box_size[0].div_ceil(4),
+                                params.box_size[1].div_ceil(4),
+                                params.box_size[2].div_ceil(4),
+                            );
+                        }
+                    }
+                }
+            }
+            self.queue.submit([encoder.finish()]);
+            self.check()?;
+        }
+        Ok(uploaded)
+    }
+
+    fn resolve(&mut self, fill: &[FillParams]) -> Result<Vec<u8>, CompoundError> {
+        let stride = self.param_stride as usize;
+        let mut bytes = vec![0u8; fill.len().max(1) * stride];
+        for (i, p) in fill.iter().enumerate() {
+            bytes[i * stride..i * stride + std::mem::size_of::<FillParams>()]
+                .copy_from_slice(bytemuck::bytes_of(p));
+        }
+        let params = self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("fill params"),
+            contents: &bytes,
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let (Some(elements), Some(weights)) = (&self.elements, &self.weights) else {
+            return Err(gpu_error("fill tables not allocated"));
+        };
+        let mut encoder = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("fill_holes"),
+            });
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("fill_holes"),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(&self.fill);
+            for (s, p) in fill.iter().enumerate() {
+                let prev = if s > 0 {
+                    &self.slabs[s - 1].state
+                } else {
+                    &self.slabs[s].state
+                };
+                let next = self.slabs.get(s + 1).map_or(&self.slabs[s].state, |n| &n.state);
+                let bg = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some("fill_holes"),
+                    layout: &self.fill_layout,
+                    entries: &[
+                        wgpu::BindGroupEntry {
+                            binding: 0,
+                            resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                                buffer: &params,
+                                offset: 0,
+                                size: wgpu::BufferSize::new(std::mem::size_of::<FillParams>() as u64),
+                            }),
+                        },
+                        wgpu::BindGroupEntry {
+                            binding: 1,
+                            resource: elements.as_entire_binding(),
+                        },
+                        wgpu::BindGroupEntry {
+                            binding: 2,
+                            resource: weights.as_entire_binding(),
+                        },
+                        wgpu::BindGroupEntry {
+                            binding: 3,
+                            resource: prev.as_entire_binding(),
+                        },
+                        wgpu::BindGroupEntry {
+                            binding: 4,
+                            resource: self.slabs[s].state.as_entire_binding(),
+                        },
+                        wgpu::BindGroupEntry {
+                            binding: 5,
+                            resource: next.as_entire_binding(),
+                        },
+                        wgpu::BindGroupEntry {
+                            binding: 6,
+                            resource: self.slabs[s].out.as_entire_binding(),
+                        },
+                    ],
+                });
+                let groups = p.counts[1].div_ceil(64).max(1);
+                let (gx, gy) = (groups.min(65535), groups.div_ceil(65535));
+                pass.set_bind_group(0, &bg, &[(s * stride) as u32]);
+                pass.dispatch_workgroups(gx, gy, 1);
+            }
+        }
+        self.queue.submit([encoder.finish()]);
+        self.check()?;
+        let mut words = Vec::with_capacity(self.slabs.len());
+        let mut counts = Vec::with_capacity(self.slabs.len());
+        for s in &self.slabs {
+            words.push(self.read_back(&s.out, s.voxels.div_ceil(4) * 4)?);
+            counts.push(s.voxels as usize);
+        }
+        Ok(unpack_slabs(&words, &counts))
+    }
+
+    fn states(&mut self) -> Result<Vec<u32>, CompoundError> {
+        let mut out = Vec::new();
+        for s in &self.slabs {
+            let mut w = self.read_back(&s.state, s.voxels * 4)?;
+            w.truncate(s.voxels as usize);
+            out.extend(w);
+        }
+        Ok(out)
+    }
+}

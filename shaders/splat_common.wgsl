@@ -1,0 +1,197 @@
+// Shared by compound_elect.wgsl and compound_splat.wgsl (prepended by the marus-shaders crate).
+// CPU mirror: engine/src/cpu/splat_common.rs. PLUS's fixed point: 2^14 per voxel.
+
+struct SplatParams {
+    volume_from_image_x: vec4<i32>,
+    volume_from_image_y: vec4<i32>,
+    volume_from_image_t: vec4<i32>,
+    dims: vec4<u32>,
+    slab: vec4<u32>,
+    image: vec4<u32>,
+    window: vec4<u32>,
+    mode: vec4<u32>,
+}
+
+@group(0) @binding(0) var<uniform> params: SplatParams;
+@group(0) @binding(1) var<storage, read> pool: array<u32>;
+@group(0) @binding(2) var<storage, read> rows: array<vec4<i32>>;
+
+const FIXED_ONE: i32 = 16384;
+const MIN_COMPOUND_WEIGHT: i32 = 2048;
+
+fn pixel_position(x: i32, y: i32) -> vec3<i32> {
+    return params.volume_from_image_t.xyz + y * params.volume_from_image_y.xyz + x * params.volume_from_image_x.xyz;
+}
+
+// Nearest voxel (xyz) and w = 1 when inside the volume.
+fn nearest_voxel(pos: vec3<i32>) -> vec4<i32> {
+    let v = (pos + vec3<i32>(FIXED_ONE / 2)) >> vec3<u32>(14u);
+    let d = vec3<i32>(params.dims.xyz);
+    let inside = all(v >= vec3<i32>(0)) && all(v < d);
+    return vec4<i32>(v, select(0, 1, inside));
+}
+
+fn cell_base(pos: vec3<i32>) -> vec3<i32> {
+    return pos >> vec3<u32>(14u);
+}
+
+fn cell_frac(pos: vec3<i32>) -> vec3<i32> {
+    return pos & vec3<i32>(FIXED_ONE - 1);
+}
+
+fn cell_inside(base: vec3<i32>, frac: vec3<i32>) -> bool {
+    let d = vec3<i32>(params.dims.xyz);
+    let upper = base + select(vec3<i32>(0), vec3<i32>(1), frac != vec3<i32>(0));
+    return all(base >= vec3<i32>(0)) && all(upper < d);
+}
+
+fn fixed_mul(a: i32, b: i32) -> i32 {
+    return (a * b + FIXED_ONE / 2) >> 14u;
+}
+
+fn corner_weight(frac: vec3<i32>, j: u32) -> i32 {
+    let r = vec3<i32>(FIXED_ONE) - frac;
+    let wy = select(r.y, frac.y, ((j >> 1u) & 1u) == 1u);
+    let wz = select(r.z, frac.z, (j & 1u) == 1u);
+    let wx = select(r.x, frac.x, ((j >> 2u) & 1u) == 1u);
+    return fixed_mul(wx, fixed_mul(wy, wz));
+}
+
+fn corner_voxel(base: vec3<i32>, j: u32) -> vec3<i32> {
+    return base + vec3<i32>(i32((j >> 2u) & 1u), i32((j >> 1u) & 1u), i32(j & 1u));
+}
+
+fn corner_used(weight: i32) -> bool {
+    if params.mode.y == 0u {
+        return weight != 0;
+    }
+    return weight >= MIN_COMPOUND_WEIGHT;
+}
+
+// Slab-local index, or -1 outside this slab.
+fn slab_index(v: vec3<i32>) -> i32 {
+    let z = u32(v.z);
+    if z < params.slab.x || z >= params.slab.y {
+        return -1;
+    }
+    return i32(((z - params.slab.x) * params.dims.y + u32(v.y)) * params.dims.x + u32(v.x));
+}
+
+fn pixel_value(x: i32, y: i32) -> u32 {
+    let index = params.image.z * 4u + u32(y) * params.image.x + u32(x);
+    return (pool[index / 4u] >> ((index % 4u) * 8u)) & 0xFFu;
+}
+
+fn row_segments(y: i32) -> vec4<i32> {
+    return rows[params.image.w + u32(y)];
+}
+
+fn row_contains(row: vec4<i32>, x: i32) -> bool {
+    return (x >= row.x && x <= row.y) || (x >= row.z && x <= row.w);
+}
+
+fn fixed_divide_round(num: u32, a: u32) -> u32 {
+    let q0 = num / a;
+    let r0 = num % a;
+    let r1 = r0 << 7u;
+    let q1 = r1 / a;
+    let r2 = (r1 % a) << 7u;
+    let q2 = r2 / a;
+    let rem = r2 % a;
+    var fixed = (q0 << 14u) | (q1 << 7u) | q2;
+    if 2u * rem > a || (2u * rem == a && (fixed & 1u) == 1u) {
+        fixed += 1u;
+    }
+    return (fixed + 8192u) >> 14u;
+}
+
+// (grey value, accumulation) after one nearest-neighbour contribution.
+fn apply_nearest(state: vec2<u32>, value: u32) -> vec2<u32> {
+    var out = state.x;
+    var acc = state.y;
+    if params.mode.y == 0u {
+        if acc <= 65279u {
+            let new_acc = acc + 256u;
+            out = (value * 256u + out * acc) / new_acc;
+            acc = new_acc;
+        } else {
+            out = (value + 255u * out) >> 8u;
+        }
+    } else {
+        if params.mode.y == 1u {
+            out = max(out, value);
+        } else {
+            out = value;
+        }
+        if (params.mode.w & 1u) == 1u {
+            acc = min(acc + 256u, 65535u);
+        } else {
+            acc = 256u;
+        }
+    }
+    return vec2<u32>(out, acc);
+}
+
+// (grey value, accumulation) after one trilinear contribution of fixed-point weight w.
+fn apply_linear(state: vec2<u32>, value: u32, w: u32) -> vec2<u32> {
+    var out = state.x;
+    var acc = state.y;
+    if params.mode.y == 0u {
+        let r = acc * 64u;
+        let a = w + r;
+        let num = w * value + r * out;
+        out = fixed_divide_round(num, a);
+        let scaled = a * 256u;
+        acc = select(65535u, (scaled + 8192u) >> 14u, scaled < (65535u << 14u));
+    } else if params.mode.y == 1u {
+        if value > out {
+            out = value;
+            acc = (w * 256u + 8192u) >> 14u;
+        }
+    } else {
+        out = value;
+        acc = (w * 256u + 8192u) >> 14u;
+    }
+    return vec2<u32>(out, acc);
+}
+
+// The slab-local voxels pixel (x, y) contributes to (count in .count), PLUS's corner order.
+struct Targets {
+    count: u32,
+    index: array<i32, 8>,
+}
+
+fn pixel_targets(x: i32, y: i32) -> Targets {
+    var t: Targets;
+    t.count = 0u;
+    if !row_contains(row_segments(y), x) || pixel_value(x, y) < params.mode.z {
+        return t;
+    }
+    let pos = pixel_position(x, y);
+    if params.mode.x == 1u {
+        let base = cell_base(pos);
+        let frac = cell_frac(pos);
+        if cell_inside(base, frac) {
+            for (var k = 0u; k < 8u; k++) {
+                let j = 7u - k;
+                if corner_used(corner_weight(frac, j)) {
+                    let i = slab_index(corner_voxel(base, j));
+                    if i >= 0 {
+                        t.index[t.count] = i;
+                        t.count += 1u;
+                    }
+                }
+            }
+        }
+    } else {
+        let v = nearest_voxel(pos);
+        if v.w == 1 {
+            let i = slab_index(v.xyz);
+            if i >= 0 {
+                t.index[0] = i;
+                t.count = 1u;
+            }
+        }
+    }
+    return t;
+}
