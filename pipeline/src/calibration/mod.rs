@@ -12,8 +12,10 @@
 //! [`calibrate_hand_eye`] fits `base_from_camera` to paired points (a chessboard corner seen by the
 //! camera and touched with a pointer on the flange) by least squares with outlier rejection
 //! ([`robust`]); the pure-Rust parts need no system library. Chessboard and `ArUco` detection from
-//! images live in [`vision`] behind the `opencv` cargo feature.
+//! images live in `detect` behind the `opencv` cargo feature.
 
+#[cfg(feature = "opencv")]
+pub mod detect;
 pub mod rigid;
 pub mod robust;
 
