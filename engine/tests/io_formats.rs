@@ -154,7 +154,10 @@ fn written_header_matches_igsio() {
     let path = dir.path().join("igsio.mha");
     write_sequence(&path, &seq, false).unwrap();
     let bytes = std::fs::read(&path).unwrap();
-    assert_eq!(String::from_utf8_lossy(&bytes[..IGSIO_HEADER.len()]), IGSIO_HEADER);
+    assert_eq!(
+        String::from_utf8_lossy(&bytes[..IGSIO_HEADER.len()]),
+        IGSIO_HEADER
+    );
     // Then the pixels, a blank frame for the invalid one.
     assert_eq!(
         &bytes[IGSIO_HEADER.len()..],
@@ -722,4 +725,51 @@ fn nrrd_variants_read_with_lps_geometry() {
         assert!(err.to_string().contains(what), "{what}: {err}");
         assert_names_file(&err, "x.nrrd");
     }
+}
+
+#[test]
+fn plus_nrrd_sequences_read_like_metafiles() {
+    use flate2::{Compression, write::GzEncoder};
+    use std::io::Write;
+    // As IGSIO's vtkIGSIONrrdSequenceIO writes it: key/values for frames, "Status" for the image status.
+    let header = "NRRD0004\n# Complete NRRD file format specification at:\n# http://teem.sourceforge.net/nrrd/format.html\n\
+        dimension: 3\nencoding: gz\nendian: little\nkinds: domain domain                list\n\
+        sizes: 3 2                        2\nspace dimension: 2\nspace directions: (1,0) (0,1) none\n\
+        space origin: (0,0)\ntype: int16\nultrasound image orientation:=UF\nultrasound image type:=BRIGHTNESS\n\
+        Seq_Frame0000_ProbeToTrackerTransform:=1 0 0 5 0 1 0 0 0 0 1 0 0 0 0 1\n\
+        Seq_Frame0000_ProbeToTrackerTransformStatus:=OK\nSeq_Frame0000_Timestamp:=3.5\nSeq_Frame0000_Status:=OK\n\
+        Seq_Frame0001_Timestamp:=3.6\nSeq_Frame0001_Status:=INVALID\n\n";
+    let values: [i16; 12] = [1, 2, 3, 4, 5, 600, 0, 0, 0, 0, 0, 0];
+    let mut gz = GzEncoder::new(Vec::new(), Compression::default());
+    gz.write_all(&values.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>())
+        .unwrap();
+    let mut bytes = header.as_bytes().to_vec();
+    bytes.extend(gz.finish().unwrap());
+    let seq = marus_engine::io::parse_nrrd_sequence_from_bytes(
+        &bytes,
+        Path::new("s.igs.nrrd"),
+        &ReadLimits::default(),
+    )
+    .unwrap();
+    assert_eq!(seq.frames.len(), 2);
+    assert_eq!(seq.image_size, [3, 2]);
+    // UF -> MF flips the columns; 600 clamps to 255.
+    assert_eq!(
+        seq.frames[0].image.as_ref().unwrap().pixels(),
+        &[3, 2, 1, 255, 5, 4]
+    );
+    assert!(seq.frames[1].image.is_none() && !seq.frames[1].image_status_ok);
+    assert_eq!(seq.frames[0].timestamp_s, Some(3.5));
+    assert_eq!(
+        seq.frames[0].transform("ProbeToTracker").unwrap().matrix[(0, 3)],
+        5.0
+    );
+    assert_eq!(seq.conversion.unwrap().values_clamped, 1);
+    // read_sequence dispatches on the extension.
+    let dir = tempfile::tempdir().unwrap();
+    let path = write_temp(dir.path(), "s.igs.nrrd", &bytes);
+    assert_eq!(
+        read_sequence(&path, &ReadLimits::default()).unwrap().frames,
+        seq.frames
+    );
 }

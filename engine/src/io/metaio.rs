@@ -117,29 +117,28 @@ pub(crate) fn parse_meta_header<R: BufRead>(
         };
         let name = trim_igsio(&trimmed[..eq]).to_string();
         let value = trim_igsio(&trimmed[eq + 1..]).to_string();
-        if name.len() >= 9 && name.is_char_boundary(9) && eq_ignore_case(&name[..9], "Seq_Frame") {
-            let rest = &name[9..];
-            match rest.split_once('_') {
-                Some((number, field)) if !number.is_empty() && number.bytes().all(|b| b.is_ascii_digit()) => {
-                    match number.parse::<u64>() {
-                        Ok(frame) => header.frame_fields.push(FrameField {
-                            frame,
-                            name: field.to_string(),
-                            value,
-                        }),
-                        Err(_) => {
-                            return Err(IoError::BadHeader {
-                                path: path.to_path_buf(),
-                                problem: format!("frame number in '{name}' is too large"),
-                            });
-                        }
-                    }
-                }
-                _ => header.warnings.push(format!(
-                    "line {line_number}: cannot get the frame number from '{name}', line skipped (as PLUS does)"
-                )),
+        match frame_field_name(&name) {
+            FrameFieldName::NotFrame => {}
+            FrameFieldName::Frame(frame, field) => {
+                header.frame_fields.push(FrameField {
+                    frame,
+                    name: field.to_string(),
+                    value,
+                });
+                continue;
             }
-            continue;
+            FrameFieldName::TooLarge => {
+                return Err(IoError::BadHeader {
+                    path: path.to_path_buf(),
+                    problem: format!("frame number in '{name}' is too large"),
+                });
+            }
+            FrameFieldName::Malformed => {
+                header.warnings.push(format!(
+                    "line {line_number}: cannot get the frame number from '{name}', line skipped (as PLUS does)"
+                ));
+                continue;
+            }
         }
         let is_data_file = eq_ignore_case(&name, "ElementDataFile");
         header.fields.push((name, value.clone()));
@@ -158,6 +157,33 @@ pub(crate) fn parse_meta_header<R: BufRead>(
         });
     }
     Ok(header)
+}
+
+/// What a field name says about frames (`Seq_FrameNNNN_<Name>`).
+pub(crate) enum FrameFieldName<'a> {
+    /// Not a per-frame field.
+    NotFrame,
+    /// Frame number and field name.
+    Frame(u64, &'a str),
+    /// A frame number beyond 64 bits.
+    TooLarge,
+    /// `Seq_Frame` without a usable number.
+    Malformed,
+}
+
+/// Splits `Seq_Frame0007_Timestamp` into 7 and `Timestamp` (prefix case-insensitive, as IGSIO).
+pub(crate) fn frame_field_name(name: &str) -> FrameFieldName<'_> {
+    if !(name.len() >= 9 && name.is_char_boundary(9) && eq_ignore_case(&name[..9], "Seq_Frame")) {
+        return FrameFieldName::NotFrame;
+    }
+    match name[9..].split_once('_') {
+        Some((number, field)) if !number.is_empty() && number.bytes().all(|b| b.is_ascii_digit()) => {
+            number.parse::<u64>().map_or(FrameFieldName::TooLarge, |frame| {
+                FrameFieldName::Frame(frame, field)
+            })
+        }
+        _ => FrameFieldName::Malformed,
+    }
 }
 
 fn shorten(s: &str) -> String {

@@ -9,7 +9,8 @@
 //! ```
 //!
 //! The public API:
-//! - [`read_sequence`] / [`parse_sequence_from_bytes`] -> [`Sequence`] of [`SequenceFrame`]s, each with
+//! - [`read_sequence`] (`.mha`, `.mhd`, and PLUS's `.igs.nrrd`) / [`parse_sequence_from_bytes`] /
+//!   [`parse_nrrd_sequence_from_bytes`] -> [`Sequence`] of [`SequenceFrame`]s, each with
 //!   an optional [`GrayImage`](crate::GrayImage) (converted to PLUS's in-memory orientation and to u8,
 //!   see [`Sequence::conversion`]), [`NamedTransform`]s with their [`ToolStatus`], timestamp,
 //!   `ImageStatus` and every other per-frame field. [`write_sequence`] writes a sequence the way
@@ -43,6 +44,7 @@ mod volume_files;
 pub use element::{ElementType, PixelConversion};
 pub use error::IoError;
 pub use frames::{frames_from_sequence, repository_from_config};
+pub use nrrd::parse_nrrd_sequence_from_bytes;
 pub use orientation::{UsImageOrientation, UsImageType};
 pub use plus_config::{
     CompoundingMode, CompoundingModeSource, ConfigTransform, HoleFillingElement, HoleFillingType,

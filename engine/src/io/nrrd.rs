@@ -23,7 +23,8 @@ use crate::geometry::VolumeGeometry;
 use crate::io::ReadLimits;
 use crate::io::element::ElementType;
 use crate::io::error::{IoError, os_error};
-use crate::io::metaio::{self, DataLocation, Encoding, Source};
+use crate::io::metaio::{self, DataLocation, Encoding, FrameField, FrameFieldName, MetaHeader, Source};
+use crate::io::sequence::{DataSpec, Sequence, build_sequence};
 use crate::io::text::eq_ignore_case;
 use crate::io::volume_files::{VolumeLayout, nrrd_vector};
 
@@ -179,6 +180,18 @@ fn space_to_lps(path: &Path, space: &str) -> Result<([f64; 3], Option<&'static s
         }
     })
 }
+
+/// Kinds of an axis that holds the components of a pixel.
+const CHANNEL_KINDS: &[&str] = &[
+    "vector",
+    "2-vector",
+    "3-vector",
+    "4-vector",
+    "3-color",
+    "rgb-color",
+    "4-color",
+    "rgba-color",
+];
 
 const NON_SPATIAL_KINDS: &[&str] = &[
     "time",
@@ -588,6 +601,121 @@ pub(crate) fn volume_layout(header: &NrrdHeader, path: &Path) -> Result<VolumeLa
         header: all,
         warnings,
     })
+}
+
+/// A PLUS NRRD sequence (`vtkIGSIONrrdSequenceIO`): `kinds` with `domain`s, a `list`/`time` axis and
+/// an optional leading `vector` (channels) axis; `ultrasound image orientation:=` and `... type:=`
+/// key/values; per-frame `Seq_FrameNNNN_<Name>:=` key/values, with `Status` for the image status.
+/// Translated to the MetaImage vocabulary and read by the same code as `.igs.mha` files.
+pub(crate) fn build_nrrd_sequence(
+    header: &NrrdHeader,
+    source: Source<'_>,
+    limits: &ReadLimits,
+) -> Result<Sequence, IoError> {
+    let path = source.name();
+    let b = basics(header, path, matches!(source, Source::File(_)))?;
+    if b.ascii {
+        return Err(IoError::Unsupported {
+            path: path.to_path_buf(),
+            what: "ASCII-encoded NRRD sequences".to_string(),
+        });
+    }
+    let kinds: Vec<String> = if let Some(k) = header.get("kinds") {
+        k.split_ascii_whitespace().map(str::to_string).collect()
+    } else {
+        let mut k = vec!["domain".to_string(); b.sizes.len().saturating_sub(1)];
+        k.push(if b.sizes.len() > 2 { "list" } else { "domain" }.to_string());
+        k
+    };
+    if kinds.len() != b.sizes.len() {
+        return Err(IoError::BadHeader {
+            path: path.to_path_buf(),
+            problem: format!(
+                "kinds has {} entries but dimension = {}",
+                kinds.len(),
+                b.sizes.len()
+            ),
+        });
+    }
+    let mut meta = MetaHeader::default();
+    let mut channels = 1u64;
+    for (k, &size) in kinds.iter().zip(&b.sizes) {
+        if CHANNEL_KINDS.contains(&k.to_ascii_lowercase().as_str()) {
+            channels = size;
+        }
+    }
+    let sizes: Vec<String> = b.sizes.iter().map(u64::to_string).collect();
+    meta.fields.push(("NDims".to_string(), b.sizes.len().to_string()));
+    meta.fields.push(("DimSize".to_string(), sizes.join(" ")));
+    meta.fields.push(("Kinds".to_string(), kinds.join(" ")));
+    meta.fields
+        .push(("ElementType".to_string(), b.element.meta_name().to_string()));
+    meta.fields
+        .push(("ElementNumberOfChannels".to_string(), channels.to_string()));
+    for (key, value) in &header.key_values {
+        match metaio::frame_field_name(key) {
+            FrameFieldName::Frame(frame, field) => {
+                // IGSIO's NRRD sequences call the image status "Status".
+                let name = if field == "Status" { "ImageStatus" } else { field };
+                meta.frame_fields.push(FrameField {
+                    frame,
+                    name: name.to_string(),
+                    value: value.clone(),
+                });
+            }
+            FrameFieldName::TooLarge => {
+                return Err(IoError::BadHeader {
+                    path: path.to_path_buf(),
+                    problem: format!("frame number in '{key}' is too large"),
+                });
+            }
+            FrameFieldName::Malformed => {
+                meta.warnings.push(format!(
+                    "cannot get the frame number from '{key}', skipped (as PLUS does)"
+                ));
+            }
+            FrameFieldName::NotFrame => {
+                if key == "ultrasound image orientation" {
+                    meta.fields
+                        .push(("UltrasoundImageOrientation".to_string(), value.clone()));
+                } else if key == "ultrasound image type" {
+                    meta.fields
+                        .push(("UltrasoundImageType".to_string(), value.clone()));
+                }
+            }
+        }
+    }
+    let mut seq = build_sequence(
+        &meta,
+        source,
+        limits,
+        Some(DataSpec {
+            location: b.location,
+            encoding: b.encoding,
+            big_endian: b.big_endian,
+        }),
+    )?;
+    // Keep the NRRD header as written.
+    let mut all = header.fields.clone();
+    all.extend(
+        header
+            .key_values
+            .iter()
+            .filter(|(k, _)| matches!(metaio::frame_field_name(k), FrameFieldName::NotFrame))
+            .map(|(k, v)| (format!("{k}:"), v.clone())),
+    );
+    seq.header = all;
+    Ok(seq)
+}
+
+/// Reads a PLUS NRRD sequence from bytes (attached data only); `name` is used in messages.
+pub fn parse_nrrd_sequence_from_bytes(
+    bytes: &[u8],
+    name: &Path,
+    limits: &ReadLimits,
+) -> Result<Sequence, IoError> {
+    let header = parse_nrrd_header(&mut &bytes[..], name, limits)?;
+    build_nrrd_sequence(&header, Source::Bytes { name, bytes }, limits)
 }
 
 /// Reads `count` numbers of ASCII data and returns them as little-endian bytes of the element type.

@@ -173,13 +173,20 @@ impl Sequence {
     }
 }
 
-/// Reads a PLUS sequence metafile (`.mha`, or `.mhd` with its `.raw`/`.zraw`).
+/// Reads a PLUS sequence: a metafile (`.mha`, or `.mhd` with its `.raw`/`.zraw`), or PLUS's NRRD
+/// sequence (`.igs.nrrd`, `.nhdr`).
 pub fn read_sequence(path: &Path, limits: &ReadLimits) -> Result<Sequence, IoError> {
     let file = File::open(path).map_err(|e| os_error(path, e))?;
     let mut reader = BufReader::new(file);
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    if eq_ignore_case(ext, "nrrd") || eq_ignore_case(ext, "nhdr") {
+        let header = crate::io::nrrd::parse_nrrd_header(&mut reader, path, limits)?;
+        drop(reader);
+        return crate::io::nrrd::build_nrrd_sequence(&header, Source::File(path), limits);
+    }
     let header = metaio::parse_meta_header(&mut reader, path, limits)?;
     drop(reader);
-    build_sequence(&header, Source::File(path), limits)
+    build_sequence(&header, Source::File(path), limits, None)
 }
 
 /// Reads a sequence from bytes (header and LOCAL data); `name` is used in messages.
@@ -189,7 +196,7 @@ pub fn parse_sequence_from_bytes(
     limits: &ReadLimits,
 ) -> Result<Sequence, IoError> {
     let header = metaio::parse_meta_header(&mut &bytes[..], name, limits)?;
-    build_sequence(&header, Source::Bytes { name, bytes }, limits)
+    build_sequence(&header, Source::Bytes { name, bytes }, limits, None)
 }
 
 /// Frame layout of a sequence, read with IGSIO's rules (`ReadImageHeader`).
@@ -390,7 +397,19 @@ fn frame_from_fields(
     Ok(frame)
 }
 
-fn build_sequence(header: &MetaHeader, source: Source<'_>, limits: &ReadLimits) -> Result<Sequence, IoError> {
+/// Where and how the pixel data of a sequence is stored, when the container is not MetaImage.
+pub(crate) struct DataSpec {
+    pub location: metaio::DataLocation,
+    pub encoding: metaio::Encoding,
+    pub big_endian: bool,
+}
+
+pub(crate) fn build_sequence(
+    header: &MetaHeader,
+    source: Source<'_>,
+    limits: &ReadLimits,
+    data: Option<DataSpec>,
+) -> Result<Sequence, IoError> {
     let path = source.name().to_path_buf();
     let mut warnings = header.warnings.clone();
     let layout = sequence_layout(header, &path, &mut warnings)?;
@@ -487,9 +506,14 @@ fn build_sequence(header: &MetaHeader, source: Source<'_>, limits: &ReadLimits) 
         u128::from(frame_bytes) * u128::from(layout.frames),
         limits,
     )?;
-    let location = metaio::data_location(header, &path)?;
-    let encoding = metaio::encoding(header, &path)?;
-    let big_endian = metaio::big_endian(header);
+    let (location, encoding, big_endian) = match data {
+        Some(d) => (d.location, d.encoding, d.big_endian),
+        None => (
+            metaio::data_location(header, &path)?,
+            metaio::encoding(header, &path)?,
+            metaio::big_endian(header),
+        ),
+    };
     let mut stream = metaio::open_data(source, &location, encoding, total, "pixel data", limits)?;
     let mut raw = vec![0u8; frame_bytes as usize];
     let mut stats = ConversionStats::default();
