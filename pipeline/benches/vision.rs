@@ -56,7 +56,7 @@ fn benches(c: &mut Criterion) {
     let mut group = c.benchmark_group("synthetic");
     group.sample_size(10);
     group.bench_function("render 1280x720", |b| {
-        b.iter(|| renderer.render(&sweep.scene, &sensor, 1))
+        b.iter(|| renderer.render(&sweep.scene, &sensor, 1));
     });
     group.finish();
 }

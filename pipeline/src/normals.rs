@@ -127,6 +127,54 @@ pub fn fill_normal_gaps(normals: &[Option<Unit<Vector3<f64>>>]) -> Option<Vec<Un
     )
 }
 
+/// Replaces normals that disagree with their neighbours along the path (by more than
+/// `max_deviation_deg` from the normalised mean of the `half_window` points either side, themselves
+/// within that angle of their median direction) with that mean: the fits next to an occluder's edge
+/// rest on few points of one side.
+pub fn reject_normal_outliers(
+    normals: &[Unit<Vector3<f64>>],
+    half_window: usize,
+    max_deviation_deg: f64,
+) -> (Vec<Unit<Vector3<f64>>>, usize) {
+    let limit = max_deviation_deg.to_radians();
+    let mut replaced = 0;
+    let result = (0..normals.len())
+        .map(|i| {
+            let from = i.saturating_sub(half_window);
+            let to = (i + half_window + 1).min(normals.len());
+            let neighbours: Vec<&Unit<Vector3<f64>>> =
+                (from..to).filter(|j| *j != i).map(|j| &normals[j]).collect();
+            if neighbours.len() < 2 {
+                return normals[i];
+            }
+            // Componentwise median, then the mean of the neighbours near it.
+            let median_of = |k: usize| {
+                let mut v: Vec<f64> = neighbours.iter().map(|n| n[k]).collect();
+                crate::depth::median_in_place(&mut v).unwrap_or(0.0)
+            };
+            let Some(median) = Unit::try_new(Vector3::new(median_of(0), median_of(1), median_of(2)), 1e-9)
+            else {
+                return normals[i];
+            };
+            let agreeing: Vector3<f64> = neighbours
+                .iter()
+                .filter(|n| n.angle(&median) <= limit)
+                .map(|n| n.into_inner())
+                .sum();
+            let Some(local) = Unit::try_new(agreeing, 1e-9) else {
+                return normals[i];
+            };
+            if normals[i].angle(&local) > limit {
+                replaced += 1;
+                local
+            } else {
+                normals[i]
+            }
+        })
+        .collect();
+    (result, replaced)
+}
+
 /// The probe axis for an outward normal: into the surface.
 pub fn probe_axis(outward: &Unit<Vector3<f64>>) -> Unit<Vector3<f64>> {
     -*outward

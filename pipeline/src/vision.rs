@@ -107,6 +107,8 @@ pub struct SweepPath {
     pub normals_camera: Vec<Unit<Vector3<f64>>>,
     /// Trajectory points whose normal was filled in from a neighbour.
     pub normals_filled: usize,
+    /// Trajectory points whose normal disagreed with its neighbours and was replaced (robust method).
+    pub normals_replaced: usize,
     /// 2D centre-line samples that had no usable depth.
     pub lift_failures: usize,
     /// Wall time of each stage.
@@ -236,6 +238,25 @@ fn smooth_polyline(points: &[Point3<f64>], window_mm: f64) -> Vec<Point3<f64>> {
         .collect()
 }
 
+/// Drops lifted points whose depth departs by more than `limit_mm` from the median depth of the
+/// `half_window` points either side: the depth under a line point that touches an occluder's
+/// silhouette can belong to the occluder or be a flying pixel, while the line's depth along the path
+/// is continuous.
+fn drop_depth_outliers(points: &[Point3<f64>], half_window: usize, limit_mm: f64) -> Vec<Point3<f64>> {
+    if points.len() < 5 {
+        return points.to_vec();
+    }
+    (0..points.len())
+        .filter(|&i| {
+            let from = i.saturating_sub(half_window);
+            let to = (i + half_window + 1).min(points.len());
+            let mut depths: Vec<f64> = points[from..to].iter().map(|p| p.z).collect();
+            crate::depth::median_in_place(&mut depths).is_none_or(|m| (points[i].z - m).abs() <= limit_mm)
+        })
+        .map(|i| points[i])
+        .collect()
+}
+
 /// Lifts one visible 2D piece to 3D: the 2D line every pixel, each point lifted, smoothed, resampled.
 fn lift_piece(
     view: &DepthView<'_>,
@@ -251,6 +272,7 @@ fn lift_piece(
             None => *failures += 1,
         }
     }
+    let lifted = drop_depth_outliers(&lifted, 10, 3.0);
     if lifted.len() < 2 {
         return lifted;
     }
@@ -334,7 +356,12 @@ pub fn extract_sweep_path(
     let view = view.with_rays(&rays);
     let raw_normals = estimate_normals(&view, &trajectory, &params.normals);
     let normals_filled = raw_normals.iter().filter(|n| n.is_none()).count();
-    let normals = fill_normal_gaps(&raw_normals).ok_or(VisionError::NoDepthOnLine)?;
+    let filled = fill_normal_gaps(&raw_normals).ok_or(VisionError::NoDepthOnLine)?;
+    let (normals, normals_replaced) = if params.normals.method == crate::normals::NormalMethod::Robust {
+        crate::normals::reject_normal_outliers(&filled, 5, 10.0)
+    } else {
+        (filled, 0)
+    };
     lap(&mut timings.normals_ms);
     Ok(SweepPath {
         markers,
@@ -344,6 +371,7 @@ pub fn extract_sweep_path(
         piece_starts,
         normals_camera: normals,
         normals_filled,
+        normals_replaced,
         lift_failures: failures,
         timings,
     })

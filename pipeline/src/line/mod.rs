@@ -206,7 +206,9 @@ pub fn planes_for(rgb: &RgbImage, ends: &LineEnds, params: &LineParams) -> Chrom
     )
 }
 
-/// The ROI from the marker segment.
+/// The ROI from the marker segment and two parallels three marker radii either side of it: the
+/// paper samples the segment only, which is all ink when the line is drawn straight from marker to
+/// marker; with the parallels, the skin is the majority of the samples either way.
 fn segment_roi(
     planes: &ChromaPlanes,
     chord: &Chord,
@@ -215,14 +217,17 @@ fn segment_roi(
 ) -> Result<ChromaRoi, LineError> {
     let from = 2.0 * ends.start_radius_px + 1.0;
     let to = chord.length - 2.0 * ends.end_radius_px - 1.0;
+    let offset = 1.5 * (ends.start_radius_px + ends.end_radius_px);
     let mut samples = Vec::new();
-    let mut s = from;
-    while s <= to {
-        let p = chord.point(s, 0.0);
-        if let (Some(cr), Some(cb)) = (planes.sample(Channel::Cr, p), planes.sample(Channel::Cb, p)) {
-            samples.push((cr, cb));
+    for t in [-offset, 0.0, offset] {
+        let mut s = from;
+        while s <= to {
+            let p = chord.point(s, t);
+            if let (Some(cr), Some(cb)) = (planes.sample(Channel::Cr, p), planes.sample(Channel::Cb, p)) {
+                samples.push((cr, cb));
+            }
+            s += 1.0;
         }
-        s += 1.0;
     }
     ChromaRoi::from_segment_samples(&samples, params.roi_margin as f32).ok_or(LineError::NoSkinSamples)
 }

@@ -12,7 +12,7 @@
 //! column of the segment, the mean position of its trajectory pixels.
 //!
 //! **Tracking** ([`trace`]): the same box and thresholds, but the box follows the line's own local
-//! direction (estimated from the last `B_w` pixels of track), each of its `B_w` cross-sections
+//! direction (re-estimated at every cross-section from the last 8 pixels of track), each of its `B_w` cross-sections
 //! yields a sub-pixel centre (Cr-weighted centroid of the stroke's run nearest the prediction, the
 //! anti-aliased edges included), the reference is the median Cr of the recent centres, pixels count
 //! only when redder than the skin by `min_seed_contrast`, and the search ends after `max_gap_px`
@@ -102,6 +102,9 @@ pub fn paper_search(
     pieces
 }
 
+/// Length of track over which the tracking search measures the line's local direction, pixels.
+const DIRECTION_BASELINE_PX: usize = 8;
+
 /// One direction of the tracking search from a seed.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Trace {
@@ -124,6 +127,28 @@ pub struct TraceTarget {
     pub marker: Option<(Point2<f64>, f64)>,
 }
 
+/// Where a trace stops (an occluder, the line's end), drop its last `margin_px` points, and where an
+/// occluder's edge cuts the stroke obliquely, the last cross-sections see only part of it and their
+/// centres lean to the visible side: drop the trailing ones narrower than 60 % of the trace's median
+/// width.
+fn trim_cut_cross_sections(trace: &mut Trace, margin_px: usize) {
+    // The last few pixels touch the occluder's silhouette, where depth has edge artefacts.
+    for _ in 0..margin_px.min(trace.points.len().saturating_sub(1)) {
+        trace.points.pop();
+        trace.widths_px.pop();
+    }
+    if trace.widths_px.len() < 5 {
+        return;
+    }
+    let mut sorted = trace.widths_px.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    while trace.widths_px.len() > 1 && trace.widths_px.last().is_some_and(|w| *w < 0.6 * median) {
+        trace.widths_px.pop();
+        trace.points.pop();
+    }
+}
+
 /// The tracking search from `start` in `direction` (see the module doc).
 pub fn trace(
     planes: &ChromaPlanes,
@@ -140,8 +165,7 @@ pub fn trace(
     let tolerance = params.relative_threshold as f32;
     let contrast = params.min_seed_contrast as f32;
     let skin = roi.skin_cr;
-    let initial_direction = chord.along * target.sign;
-    let mut direction = initial_direction;
+    let mut direction = chord.along * target.sign;
     let mut reference = reference_cr;
     let mut result = Trace {
         points: Vec::new(),
@@ -152,6 +176,7 @@ pub fn trace(
     let mut recent_cr: Vec<f32> = vec![reference_cr];
     let max_boxes = (4.0 * chord.length / box_width as f64) as usize + 10;
     let mut last_width = 4.0f64;
+    let mut recent_centres: Vec<Point2<f64>> = vec![start];
     'boxes: for _ in 0..max_boxes {
         let mut matched = 0usize;
         let mut found: Vec<(Point2<f64>, f64, f32)> = Vec::new();
@@ -172,6 +197,21 @@ pub fn trace(
                     found.push((centre, section.width, section.peak));
                     cursor = centre;
                     misses = 0;
+                    // Follow the line's turn continuously: the direction over the last few
+                    // centres (a box-long straight prediction loses a line that bends sharply).
+                    recent_centres.push(centre);
+                    if recent_centres.len() > DIRECTION_BASELINE_PX {
+                        recent_centres.remove(0);
+                    }
+                    if let [first, .., last] = recent_centres.as_slice() {
+                        let chord_of_recent = last - first;
+                        if chord_of_recent.norm() >= 4.0 {
+                            let candidate = chord_of_recent.normalize();
+                            if candidate.dot(&direction) > 0.5 {
+                                direction = candidate;
+                            }
+                        }
+                    }
                 }
                 _ => {
                     misses += 1;
@@ -198,22 +238,10 @@ pub fn trace(
             recent_cr.push(*peak);
         }
         if occluded || matched <= params.min_box_pixels || found.is_empty() {
+            trim_cut_cross_sections(&mut result, params.max_gap_px);
             break;
         }
-        // The local direction over the last box of track (never turning back on itself).
         let n = result.points.len();
-        let back = if n > box_width {
-            result.points[n - 1 - box_width]
-        } else {
-            start
-        };
-        let chord_of_box = result.points[n - 1] - back;
-        if chord_of_box.norm() > 3.0 {
-            let candidate = chord_of_box.normalize();
-            if candidate.dot(&initial_direction) > 0.0 {
-                direction = candidate;
-            }
-        }
         let keep = recent_cr.len().saturating_sub(box_width);
         recent_cr.drain(..keep);
         let mut sorted = recent_cr.clone();

@@ -3,7 +3,8 @@
 //!
 //! Eq. 2, for a seed `p` and a unit direction `d` across the line (the paper's ±y for a line along x):
 //! `f = max_{j=1..8} |I(p + (j+1) d) - I(p + j d)|`, on Cr first and, where that is close to zero
-//! (< 10), on grey. A stroke has an edge on both sides, so both `f_up` and `f_down` must pass.
+//! (< 10), on grey. The paper drops a seed when both `f_up` and `f_down` are close to zero; the
+//! tracking method asks for an edge on both sides (a stroke has two).
 
 use nalgebra::{Point2, Vector2};
 use serde::{Deserialize, Serialize};
@@ -122,7 +123,24 @@ fn boundary_feature(
         .fold(0.0, f32::max)
 }
 
-/// Whether Eq. 2 finds a boundary on both sides, on Cr or else on grey.
+/// The paper's reading of Eq. 2: a seed is dropped when `f_up` and `f_down` are both close to zero
+/// on Cr, and again on grey.
+pub fn passes_boundary_test_either_side(
+    planes: &ChromaPlanes,
+    p: Point2<f64>,
+    across: Vector2<f64>,
+    steps: usize,
+    threshold: f32,
+) -> bool {
+    let any = |channel| {
+        boundary_feature(planes, channel, p, across, steps, false) >= threshold
+            || boundary_feature(planes, channel, p, -across, steps, false) >= threshold
+    };
+    any(Channel::Cr) || any(Channel::Luma)
+}
+
+/// Whether Eq. 2 finds a boundary on both sides (a stroke has two edges), on Cr or else on grey: the
+/// stricter form the tracking method uses.
 pub fn passes_boundary_test(
     planes: &ChromaPlanes,
     p: Point2<f64>,
@@ -183,13 +201,12 @@ fn paper_seed(
             rejection: Some(SeedRejection::OutsideRoi),
         };
     };
-    let passes = passes_boundary_test(
+    let passes = passes_boundary_test_either_side(
         planes,
         p,
         chord.across,
         params.boundary_steps,
         params.boundary_threshold as f32,
-        false,
     );
     Seed {
         pixel: [p.x, p.y],

@@ -103,8 +103,9 @@ impl ChromaPlanes {
     }
 }
 
-/// The skin-colour region of interest: Cb within the skin's range, Cr at least the skin's lower
-/// bound (the ink is the Cr maximum, so no upper bound in Cr).
+/// The skin-colour region of interest: pixels of skin chroma (Cb and Cr within the skin's spread along
+/// the marker segment) and the ink on the skin (redder than the skin's spread, any Cb: the ink is the
+/// Cr maximum, and darker than skin, which moves its Cb).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ChromaRoi {
     /// Accepted Cb range.
@@ -115,6 +116,8 @@ pub struct ChromaRoi {
     pub skin_cr: f32,
     /// Median Cb of the skin along the marker segment.
     pub skin_cb: f32,
+    /// Pixels at least this red are ink whatever their Cb.
+    pub ink_cr_min: f32,
 }
 
 fn percentile(sorted: &[f32], q: f64) -> f32 {
@@ -140,14 +143,17 @@ impl ChromaRoi {
         Some(Self {
             cb_range: (cb_q1 - cb_spread, cb_q3 + cb_spread),
             cr_min: cr_q1 - 1.5 * (cr_q3 - cr_q1) - margin,
+            ink_cr_min: cr_q3 + 1.5 * (cr_q3 - cr_q1) + margin,
             skin_cr: cr_med,
             skin_cb: cb_med,
         })
     }
 
-    /// Whether a pixel's chroma belongs to the skin or the ink on it.
+    /// Whether a pixel's chroma belongs to the skin or the ink on it: skin chroma, or redder than the
+    /// skin by more than its spread (ink is darker than skin, so its Cb may leave the skin's range).
     pub fn contains(&self, cr: f32, cb: f32) -> bool {
-        cr >= self.cr_min && cb >= self.cb_range.0 && cb <= self.cb_range.1
+        let skin_cb = cb >= self.cb_range.0 && cb <= self.cb_range.1;
+        cr >= self.cr_min && (skin_cb || cr >= self.ink_cr_min)
     }
 
     /// The Cr at `p` if the pixel is inside the ROI (bilinear), else `None`.
@@ -176,8 +182,8 @@ mod tests {
         rgb.put_pixel(1, 0, image::Rgb([0, 0, 255]));
         rgb.put_pixel(2, 0, image::Rgb([128, 128, 128]));
         let planes = ChromaPlanes::new(&rgb, 0, 0, 2, 0);
-        // OpenCV: red -> (Y, Cr, Cb) = (76, 255, 85); blue -> (29, 107, 255); grey -> (128, 128, 128).
-        let expect = [(76.2, 254.4, 85.0), (29.1, 107.3, 255.4), (128.0, 128.0, 128.0)];
+        // OpenCV (which then saturates to u8): red -> (Y, Cr, Cb) = (76, 255, 85); blue -> (29, 107, 255).
+        let expect = [(76.2, 255.4, 85.0), (29.1, 107.3, 255.4), (128.0, 128.0, 128.0)];
         for (col, (y, cr, cb)) in expect.iter().enumerate() {
             let c = col as i64;
             assert!((planes.at(Channel::Luma, c, 0).expect("in") - y).abs() < 0.5);

@@ -6,7 +6,7 @@ use super::{
     CentreMethod, CentreSource, MarkerDetection, MarkerFrame, MarkerParams, RejectReason, RejectedBlob,
 };
 use crate::camera::CameraIntrinsics;
-use crate::depth::{DepthView, fit_plane_robust, median_in_place};
+use crate::depth::{DepthView, Plane, fit_plane_robust, median_in_place};
 use crate::images::{DepthImage, IrImage};
 
 /// Median IR of a frame, from a histogram of every fourth pixel of every fourth row (exact enough for a
@@ -129,6 +129,51 @@ pub fn detect_markers(
     frame
 }
 
+/// [`flood`] with a visited map of the box only (blobs are small; the frame is not).
+fn flood_in_box(
+    raw: &[u16],
+    width: usize,
+    bounds: [usize; 4],
+    start: (usize, usize),
+    level: f64,
+    max_pixels: usize,
+) -> Vec<(usize, usize)> {
+    let box_width = bounds[2] - bounds[0] + 1;
+    let box_height = bounds[3] - bounds[1] + 1;
+    let mut visited = vec![false; box_width * box_height];
+    let index = |c: usize, r: usize| (r - bounds[1]) * box_width + (c - bounds[0]);
+    let mut pixels = Vec::new();
+    let mut stack = vec![start];
+    visited[index(start.0, start.1)] = true;
+    while let Some((col, row)) = stack.pop() {
+        pixels.push((col, row));
+        if pixels.len() > max_pixels {
+            break;
+        }
+        for (dc, dr) in [
+            (-1i64, -1i64),
+            (0, -1),
+            (1, -1),
+            (-1, 0),
+            (1, 0),
+            (-1, 1),
+            (0, 1),
+            (1, 1),
+        ] {
+            let (c, r) = (col as i64 + dc, row as i64 + dr);
+            if c < bounds[0] as i64 || r < bounds[1] as i64 || c > bounds[2] as i64 || r > bounds[3] as i64 {
+                continue;
+            }
+            let (c, r) = (c as usize, r as usize);
+            if !visited[index(c, r)] && f64::from(raw[r * width + c]) >= level {
+                visited[index(c, r)] = true;
+                stack.push((c, r));
+            }
+        }
+    }
+    pixels
+}
+
 fn mean_position(pixels: &[(usize, usize)]) -> (f64, f64) {
     let n = pixels.len().max(1) as f64;
     let (sc, sr) = pixels
@@ -181,8 +226,7 @@ fn measure_blob(
     let local_background = median_in_place(&mut around).unwrap_or(0.0);
     let peak_value = f64::from(peak.0);
     let half = local_background + 0.5 * (peak_value - local_background);
-    let mut visited = vec![false; width * height];
-    let region = flood(raw, width, bounds, peak.1, half, &mut visited, params.max_area_px);
+    let region = flood_in_box(raw, width, bounds, peak.1, half, params.max_area_px);
     let (mean_c, mean_r) = mean_position(&region);
     let rejected = |reason| RejectedBlob {
         pixel: [mean_c, mean_r],
@@ -253,6 +297,37 @@ fn measure_blob(
     })
 }
 
+/// The skin plane around a marker: seeded by the innermost ring (the skin the sphere rests on; an
+/// occluder or the table nearby cannot own it), then every ring point near the seed plane.
+fn ring_plane(
+    ring: &[Point3<f64>],
+    inner_ring: &[Point3<f64>],
+    median_z: f64,
+    ring_radius_mm: f64,
+) -> Option<Plane> {
+    let mut inner_depths: Vec<f64> = inner_ring.iter().map(|p| p.z).collect();
+    let reference = median_in_place(&mut inner_depths).unwrap_or(median_z);
+    let gate = 4.0 + 2.75 * ring_radius_mm;
+    let seed_points: Vec<Point3<f64>> = if inner_ring.len() >= 8 { inner_ring } else { ring }
+        .iter()
+        .copied()
+        .filter(|p| (p.z - reference).abs() <= gate)
+        .collect();
+    let seed = fit_plane_robust(&seed_points, Some(reference), 1.0)?;
+    let mut residuals: Vec<f64> = seed_points
+        .iter()
+        .map(|p| seed.signed_distance(p).abs())
+        .collect();
+    let sigma = 1.4826 * median_in_place(&mut residuals)?;
+    let gate = (3.5 * sigma).max(2.0);
+    let near: Vec<Point3<f64>> = ring
+        .iter()
+        .copied()
+        .filter(|p| seed.signed_distance(p).abs() <= gate)
+        .collect();
+    fit_plane_robust(&near, None, 1.0).or(Some(seed))
+}
+
 fn place_in_3d(
     blob: &Blob,
     view: &DepthView<'_>,
@@ -269,6 +344,7 @@ fn place_in_3d(
     let inner = blob.radius_px * params.ring_inner_factor + params.ring_gap_px;
     let outer = (blob.radius_px * params.ring_outer_factor).max(inner + 6.0);
     let mut ring = Vec::new();
+    let mut inner_ring = Vec::new();
     let reach = outer.ceil() as i64;
     let (cc, cr) = (blob.centroid.x.round() as i64, blob.centroid.y.round() as i64);
     for dr in -reach..=reach {
@@ -282,6 +358,9 @@ fn place_in_3d(
                 && let Some(p) = view.point(c, r)
             {
                 ring.push(p);
+                if distance <= inner + 3.0 {
+                    inner_ring.push(p);
+                }
             }
         }
     }
@@ -299,7 +378,13 @@ fn place_in_3d(
         match params.centre_method {
             CentreMethod::RingMedian => Some(by_median()),
             CentreMethod::RingPlane => {
-                let on_plane = fit_plane_robust(&ring, Some(median_z), 1.0).and_then(|plane| {
+                let on_plane = ring_plane(
+                    &ring,
+                    &inner_ring,
+                    median_z,
+                    outer * median_z / camera.mean_focal_px(),
+                )
+                .and_then(|plane| {
                     let facing = plane.normal.dot(&ray);
                     (facing < -0.2 * ray.norm()).then(|| {
                         // n · (t ray - c) = R  =>  t = (n · c + R) / (n · ray)

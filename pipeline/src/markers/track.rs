@@ -5,7 +5,9 @@
 //! farther apart than the gate are refused. When the object jumped beyond the gate (the patient moved
 //! between two frames), the unmatched markers are re-identified by their rigid configuration: the
 //! distances between markers on one rigid body do not change, so the permutation whose distance
-//! matrix agrees with the remembered one is the identity, provided it is unambiguous. Tracks not seen
+//! matrix agrees with the remembered one is the identity, provided it is unambiguous. When most
+//! markers found no track within the gate, the few gated pairs are coincidences and are dropped, so
+//! all markers are re-identified together. Tracks not seen
 //! for `max_missed_frames` frames are dropped; detections left over start new tracks.
 
 use nalgebra::{Point3, Vector3};
@@ -101,6 +103,13 @@ impl MarkerTracker {
             if let Some(d) = detection {
                 detection_track[*d] = Some(track);
             }
+        }
+        // When most markers found no track within the gate, the object jumped: the few gated pairs
+        // are coincidences (another marker's old place), so every marker is re-identified rigidly.
+        let matched = detection_track.iter().filter(|t| t.is_some()).count();
+        let comparable = self.tracks.len().min(detections.len());
+        if comparable >= 3 && 2 * matched < comparable {
+            detection_track.fill(None);
         }
         let mut jumped = vec![false; self.tracks.len()];
         self.reidentify_rigidly(detections, &mut detection_track, &mut jumped);
