@@ -773,3 +773,17 @@ fn plus_nrrd_sequences_read_like_metafiles() {
         seq.frames
     );
 }
+
+#[test]
+fn dimensions_whose_product_overflows_64_bits_are_refused() {
+    let vol = b"ObjectType = Image\nNDims = 3\nDimSize = 4294967295 4294967295 4294967295\nElementType = MET_UCHAR\nElementDataFile = LOCAL\n";
+    let err = parse_metaimage_volume_from_bytes(vol, Path::new("o.mha"), &ReadLimits::default()).unwrap_err();
+    assert!(matches!(err, IoError::TooLarge { .. }), "{err}");
+    let nrrd =
+        b"NRRD0004\ntype: uint8\ndimension: 3\nsizes: 4294967295 4294967295 4294967295\nencoding: raw\n\n";
+    let err = parse_nrrd_volume_from_bytes(nrrd, Path::new("o.nrrd"), &ReadLimits::default()).unwrap_err();
+    assert!(matches!(err, IoError::TooLarge { .. }), "{err}");
+    let seq = b"ObjectType = Image\nNDims = 3\nDimSize = 4294967295 4294967295 4294967295\nElementType = MET_UCHAR\nUltrasoundImageOrientation = MF\nElementDataFile = LOCAL\n";
+    let err = parse_sequence_from_bytes(seq, Path::new("o.mha"), &ReadLimits::default()).unwrap_err();
+    assert!(matches!(err, IoError::TooLarge { .. }), "{err}");
+}

@@ -269,7 +269,19 @@ fn metaimage_layout(header: MetaHeader, path: &Path) -> Result<VolumeLayout, IoE
 }
 
 /// The checked geometry of a layout (a nearly orthonormal direction is re-orthonormalised).
-fn geometry_of(layout: &mut VolumeLayout, path: &Path) -> Result<VolumeGeometry, IoError> {
+fn geometry_of(
+    layout: &mut VolumeLayout,
+    path: &Path,
+    limits: &ReadLimits,
+) -> Result<VolumeGeometry, IoError> {
+    // Checked in 128 bits before anything multiplies the dimensions in 64.
+    let count: u128 = layout.dims.iter().map(|&d| u128::from(d)).product();
+    checked_bytes(
+        path,
+        "the voxel data",
+        count * u128::from(layout.channels) * layout.element.size_bytes() as u128,
+        limits,
+    )?;
     let mut dims = [0u32; 3];
     for (d, &n) in dims.iter_mut().zip(&layout.dims) {
         *d = u32::try_from(n).map_err(|_| IoError::BadHeader {
@@ -348,7 +360,7 @@ fn load_u8(
     limits: &ReadLimits,
 ) -> Result<(Volume, VolumeInfo), IoError> {
     let path = source.name().to_path_buf();
-    let geometry = geometry_of(&mut layout, &path)?;
+    let geometry = geometry_of(&mut layout, &path, limits)?;
     let voxels = geometry.voxel_count();
     let raw = load_raw(&layout, source, voxels, limits)?;
     let mut stats = ConversionStats::default();
@@ -389,7 +401,7 @@ fn load_f64(
     limits: &ReadLimits,
 ) -> Result<ScalarVolume, IoError> {
     let path = source.name().to_path_buf();
-    let geometry = geometry_of(&mut layout, &path)?;
+    let geometry = geometry_of(&mut layout, &path, limits)?;
     let voxels = geometry.voxel_count();
     // The f64 copy takes 8 bytes a voxel: check that against the cap too.
     checked_bytes(&path, "the voxels as f64", u128::from(voxels) * 8, limits)?;
