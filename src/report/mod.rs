@@ -1,0 +1,3 @@
+//! The sweep report: measurements ([`metrics`]) and the files a sweep leaves (`report.json`, `report.html`).
+
+pub mod metrics;
