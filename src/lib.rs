@@ -1,5 +1,7 @@
-//! marus: motion-aware robotic 3D ultrasound. This crate holds the sweep controller ([`controller`]) and
-//! the sweep report ([`report`]); the `marus` binary (`src/main.rs`) is its command-line interface.
+//! marus: motion-aware robotic 3D ultrasound. This crate holds the sweep controller ([`controller`]), the
+//! sweep report ([`report`]) and complete sweeps on concrete devices ([`session`]); the `marus` binary
+//! (`src/main.rs`) is its command-line interface.
 
 pub mod controller;
 pub mod report;
+pub mod session;

@@ -24,6 +24,10 @@ enum Command {
     Register(cli::register::Args),
     /// Hand-eye calibration: `base_from_camera` from paired points.
     Calibrate(cli::calibrate::Args),
+    /// Run a motion-aware sweep on the digital twin from a scenario file.
+    Sweep(cli::sweep::SweepArgs),
+    /// Run the built-in demo sweep (one large object motion) on the digital twin.
+    Demo(cli::sweep::DemoArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -33,5 +37,7 @@ fn main() -> anyhow::Result<()> {
         Command::Plan(args) => cli::plan::run(&args),
         Command::Register(args) => cli::register::run(&args),
         Command::Calibrate(args) => cli::calibrate::run(&args),
+        Command::Sweep(args) => cli::sweep::run_sweep(&args),
+        Command::Demo(args) => cli::sweep::run_demo(&args),
     }
 }

@@ -4,3 +4,4 @@ pub mod calibrate;
 pub mod compound;
 pub mod plan;
 pub mod register;
+pub mod sweep;

@@ -28,6 +28,7 @@ use marus_drivers::{
 };
 use marus_engine::{SegmentId, TrackedFrame};
 use marus_pipeline::CameraIntrinsics;
+use marus_pipeline::markers::{MarkerTracker, TrackerParams};
 use marus_pipeline::monitor::{AbortReason, MarkerSample, Monitor, MonitorEvent, MonitorParams};
 use marus_pipeline::planning::{SweepPlan, plan_sweep};
 use marus_pipeline::registration::Decision;
@@ -183,6 +184,9 @@ pub struct MotionRecord {
     pub decision: Option<Decision>,
     /// Path position at the onset (the breakpoint), mm.
     pub breakpoint_mm: f64,
+    /// Probe positions of the path still to sweep when the motion began (base frame, every 5 mm), for
+    /// measuring how well the path was re-registered.
+    pub remaining_path_base_mm: Vec<Point3<f64>>,
 }
 
 /// What happened during the sweep, for the report.
@@ -283,6 +287,9 @@ pub struct SweepController {
     /// Acquisition times from which frames must not be compounded, until the next resume.
     withheld_from_s: Option<f64>,
     pending: VecDeque<PendingFrame>,
+    probe_from_image: Option<Matrix4<f64>>,
+    /// Gives ids to marker observations that come without (camera-based detection).
+    tracker: MarkerTracker,
     planning_failures: usize,
     log: SweepLog,
 }
@@ -320,6 +327,8 @@ impl SweepController {
             stale_since_s: None,
             withheld_from_s: None,
             pending: VecDeque::new(),
+            probe_from_image: None,
+            tracker: MarkerTracker::new(TrackerParams::default()),
             planning_failures: 0,
             log: SweepLog {
                 segments: 1,
@@ -348,9 +357,25 @@ impl SweepController {
         self.path.as_ref()
     }
 
-    /// The correction of segment `k`: segment-local base coordinates -> object frame at the start.
+    /// The correction of the current segment: segment-local base coordinates -> object frame at the start.
     pub fn segment_correction(&self) -> Isometry3<f64> {
         self.object_from_base * self.motion_base.inverse()
+    }
+
+    /// The camera intrinsics the controller plans with.
+    pub fn camera(&self) -> &CameraIntrinsics {
+        &self.camera
+    }
+
+    /// Whether the controller needs a camera frame (planning); the runner polls the camera only then,
+    /// since rendering or transferring RGB-D frames is expensive.
+    pub fn wants_camera(&self) -> bool {
+        self.phase == Phase::Planning && self.path.is_none()
+    }
+
+    /// The probe calibration of the newest B-mode frame.
+    pub fn probe_from_image(&self) -> Option<Matrix4<f64>> {
+        self.probe_from_image
     }
 
     /// Progress for a display.
@@ -483,6 +508,7 @@ impl SweepController {
 
     fn on_markers(&mut self, markers: &Stamped<Vec<MarkerObservation>>, out: &mut Vec<Command>) {
         let now_s = markers.time_s;
+        let markers = &self.with_ids(markers);
         self.last_marker_s = Some(now_s);
         if self.monitor.is_none() {
             if self.path.is_none() {
@@ -508,6 +534,24 @@ impl SweepController {
             None => return,
         };
         self.on_monitor_event(event, now_s, out);
+    }
+
+    /// The observations with ids: as given, or from the tracker when the source gives none.
+    fn with_ids(&mut self, markers: &Stamped<Vec<MarkerObservation>>) -> Stamped<Vec<MarkerObservation>> {
+        if markers.value.iter().all(|m| m.id.is_some()) {
+            return markers.clone();
+        }
+        let positions: Vec<Point3<f64>> = markers.value.iter().map(|m| m.position_camera_mm).collect();
+        let ids = self.tracker.update(&positions, markers.time_s);
+        let value = positions
+            .iter()
+            .zip(ids)
+            .map(|(p, id)| MarkerObservation {
+                id: Some(id),
+                position_camera_mm: *p,
+            })
+            .collect();
+        Stamped::new(markers.time_s, value)
     }
 
     fn on_monitor_event(&mut self, event: MonitorEvent, now_s: f64, out: &mut Vec<Command>) {
@@ -584,7 +628,17 @@ impl SweepController {
         self.stop_requested_s = Some(detected_s);
         self.withheld_from_s = Some(self.withheld_from_s.map_or(onset_s, |w| w.min(onset_s)));
         let breakpoint_mm = self.progress_at(onset_s);
+        let remaining_path_base_mm = self.path.as_ref().map_or_else(Vec::new, |path| {
+            let mut points = Vec::new();
+            let mut s = breakpoint_mm;
+            while s <= path.end_mm() {
+                points.push(Point3::from(path.pose_at(s).translation.vector));
+                s += 5.0;
+            }
+            points
+        });
         self.log.motions.push(MotionRecord {
+            remaining_path_base_mm,
             cause,
             onset_s,
             detected_s,
@@ -890,6 +944,7 @@ impl SweepController {
 
     fn on_ultrasound(&mut self, frame: Stamped<UltrasoundFrame>) {
         self.log.frames_received += 1;
+        self.probe_from_image = Some(frame.value.probe_from_image);
         let imaging = self.phase == Phase::Sweep;
         self.pending.push_back(PendingFrame {
             frame,
@@ -948,7 +1003,7 @@ impl SweepController {
             None
         };
         let base_from_image = base_from_probe.map(|p| p.to_homogeneous() * frame.value.probe_from_image);
-        let correction = self.correction_of(segment);
+        let correction = self.segment_correction_of(segment);
         let reference_from_image = base_from_image.map(|m| correction.to_homogeneous() * m);
         let compounded = skipped_because.is_none();
         if let (true, Some(base_from_image)) = (compounded, base_from_image) {
@@ -979,7 +1034,7 @@ impl SweepController {
     }
 
     /// The correction of an earlier or the current segment (corrections never change once set).
-    fn correction_of(&self, segment: SegmentId) -> Isometry3<f64> {
+    pub fn segment_correction_of(&self, segment: SegmentId) -> Isometry3<f64> {
         let mut motion = Isometry3::identity();
         for record in self
             .log

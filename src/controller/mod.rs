@@ -12,6 +12,7 @@ pub mod machine;
 pub mod path;
 pub mod pose_history;
 pub mod recorder;
+pub mod runner;
 
 pub use config::ControllerConfig;
 pub use machine::{Command, Event, Phase, SweepController, SweepLog};

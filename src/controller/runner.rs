@@ -1,0 +1,348 @@
+//! The loop around the pure [`SweepController`]: polls the devices (any implementation of the role
+//! traits: the digital twin, replay or the real drivers), feeds the controller, carries out its
+//! commands (robot, live compounding, recording) and lets time pass through a [`Pacing`].
+//!
+//! ```text
+//!   devices --poll--> Event --SweepController::step--> Command --> robot | Compounder | Recorder
+//! ```
+//!
+//! The live [`Compounder`] is created when the first frame is to be compounded, on a box around the
+//! planned sweep in the object frame (the frames' footprints plus a margin), so its geometry is known
+//! before the frames arrive; segment corrections are applied to it as they are decided.
+
+use std::time::Instant;
+
+use marus_drivers::{MarkerSource, RgbdCamera, RobotArm, UltrasoundSource};
+use marus_engine::compound::{
+    CompoundConfig, CompoundError, Compounder, CompounderOptions, GeometrySpec, compound,
+};
+use marus_engine::{BackendInfo, SegmentId, TrackedFrame, Volume, VolumeGeometry};
+use nalgebra::{Isometry3, Matrix4, Point3, Vector3, Vector4};
+
+use super::machine::{Command, Event, SweepController};
+use super::recorder::{RecordError, Recorder};
+
+/// The devices of one sweep, one per role.
+pub struct Devices<'a> {
+    /// The arm.
+    pub robot: &'a mut dyn RobotArm,
+    /// The probe.
+    pub ultrasound: &'a mut dyn UltrasoundSource,
+    /// The RGB-D camera (polled while planning).
+    pub camera: &'a mut dyn RgbdCamera,
+    /// The marker source.
+    pub markers: &'a mut dyn MarkerSource,
+}
+
+/// How time passes between two loop iterations: a simulated clock is advanced, a real one waited for.
+pub trait Pacing {
+    /// The system clock now, s.
+    fn now_s(&self) -> f64;
+    /// Lets `dt_s` pass.
+    fn advance(&mut self, dt_s: f64);
+}
+
+/// Settings of [`run_sweep`].
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Loop period, s.
+    pub tick_s: f64,
+    /// The sweep is aborted after this long, s.
+    pub max_duration_s: f64,
+    /// Compounding settings of the live volume and of the uncompensated one.
+    pub compound: CompoundConfig,
+    /// Backend and limits of the compounder.
+    pub compounder: CompounderOptions,
+    /// Isotropic voxel spacing of the volumes, mm.
+    pub spacing_mm: f64,
+    /// Margin around the planned sweep's footprint in the live volume, mm.
+    pub volume_margin_mm: f64,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        Self {
+            tick_s: 0.005,
+            max_duration_s: 900.0,
+            compound: CompoundConfig::default(),
+            compounder: CompounderOptions::default(),
+            spacing_mm: 0.5,
+            volume_margin_mm: 10.0,
+        }
+    }
+}
+
+/// Why a run could not be carried out (the sweep's own aborts are not errors: see the log).
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// Compounding failed (bad geometry, GPU error).
+    #[error("compounding: {0}")]
+    Compound(#[from] CompoundError),
+    /// Recording failed.
+    #[error("recording: {0}")]
+    Record(#[from] RecordError),
+}
+
+/// What a run produced.
+#[derive(Debug)]
+pub struct RunResult {
+    /// The compensated volume (object frame at the start), if any frame was compounded.
+    pub volume: Option<Volume>,
+    /// Every compounded frame with its segment-local (base) pose, in order.
+    pub frames: Vec<TrackedFrame>,
+    /// The segment corrections applied (`reference_from_segment`).
+    pub corrections: Vec<(SegmentId, Isometry3<f64>)>,
+    /// The compounder's backend, when one was created.
+    pub backend: Option<BackendInfo>,
+    /// Seconds spent in the compounder (adding frames, corrections, the final snapshot).
+    pub compound_seconds: f64,
+    /// Frames written to the recording.
+    pub recorded_frames: usize,
+    /// Device errors met (each also ended the sweep through the controller).
+    pub device_errors: Vec<String>,
+}
+
+impl RunResult {
+    /// Frames compounded per second of compounder time.
+    pub fn frames_per_s(&self) -> f64 {
+        if self.compound_seconds > 0.0 {
+            self.frames.len() as f64 / self.compound_seconds
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Runs one sweep to its end (done or aborted). `observe` is called after every loop iteration with the
+/// controller (for progress displays and the digital twin's progress-triggered motions).
+pub fn run_sweep(
+    devices: &mut Devices<'_>,
+    pacing: &mut dyn Pacing,
+    controller: &mut SweepController,
+    recorder: &mut Recorder,
+    options: &RunOptions,
+    observe: &mut dyn FnMut(&SweepController, f64),
+) -> Result<RunResult, RunError> {
+    let mut live = LiveVolume::new(options);
+    let mut device_errors = Vec::new();
+    let mut last_robot_time = f64::NEG_INFINITY;
+    let started = pacing.now_s();
+    let fault = |controller: &mut SweepController, message: String, now_s: f64, errors: &mut Vec<String>| {
+        errors.push(message.clone());
+        controller.step(Event::DeviceFault { message }, now_s)
+    };
+    loop {
+        let now_s = pacing.now_s();
+        let mut commands = Vec::new();
+        match devices.robot.latest_state() {
+            Ok(Some(state)) if state.time_s > last_robot_time => {
+                last_robot_time = state.time_s;
+                commands.extend(controller.step(Event::Robot(state), now_s));
+            }
+            Ok(_) => {}
+            Err(e) => commands.extend(fault(controller, e.to_string(), now_s, &mut device_errors)),
+        }
+        match devices.markers.poll() {
+            Ok(sets) => {
+                for set in sets {
+                    commands.extend(controller.step(Event::Markers(set), now_s));
+                }
+            }
+            Err(e) => commands.extend(fault(controller, e.to_string(), now_s, &mut device_errors)),
+        }
+        if controller.wants_camera() {
+            match devices.camera.poll() {
+                Ok(Some(frame)) => commands.extend(controller.step(Event::Camera(Box::new(frame)), now_s)),
+                Ok(None) => {}
+                Err(e) => commands.extend(fault(controller, e.to_string(), now_s, &mut device_errors)),
+            }
+        }
+        match devices.ultrasound.poll() {
+            Ok(frames) => {
+                for frame in frames {
+                    commands.extend(controller.step(Event::Ultrasound(Box::new(frame)), now_s));
+                }
+            }
+            Err(e) => commands.extend(fault(controller, e.to_string(), now_s, &mut device_errors)),
+        }
+        commands.extend(controller.step(Event::Tick, now_s));
+        if now_s - started > options.max_duration_s && !controller.finished() {
+            let message = format!("the sweep did not finish within {:.0} s", options.max_duration_s);
+            commands.extend(fault(controller, message, now_s, &mut device_errors));
+        }
+        for command in commands {
+            let follow_up = match command {
+                Command::Robot(command) => devices.robot.command(&command).err().map(|e| e.to_string()),
+                Command::StopRobot => devices.robot.stop().err().map(|e| e.to_string()),
+                Command::Compound(frame) => {
+                    live.add(&frame, controller)?;
+                    None
+                }
+                Command::SetSegmentCorrection {
+                    segment,
+                    reference_from_segment,
+                } => {
+                    live.correct(segment, reference_from_segment);
+                    None
+                }
+                Command::Record(frame) => {
+                    recorder.record(&frame)?;
+                    None
+                }
+            };
+            if let Some(message) = follow_up {
+                // A refused or failed command ends the sweep; its own commands (a stop) are carried out.
+                for command in fault(controller, message, now_s, &mut device_errors) {
+                    if let Command::StopRobot = command {
+                        let _ = devices.robot.stop();
+                    }
+                }
+            }
+        }
+        observe(controller, now_s);
+        if controller.finished() {
+            break;
+        }
+        pacing.advance(options.tick_s);
+    }
+    let recorded_frames = recorder.frames();
+    live.finish(recorded_frames, device_errors)
+}
+
+/// The live compounder and what is needed to redo its work.
+struct LiveVolume<'a> {
+    options: &'a RunOptions,
+    compounder: Option<Compounder>,
+    frames: Vec<TrackedFrame>,
+    corrections: Vec<(SegmentId, Isometry3<f64>)>,
+    seconds: f64,
+}
+
+impl<'a> LiveVolume<'a> {
+    fn new(options: &'a RunOptions) -> Self {
+        Self {
+            options,
+            compounder: None,
+            frames: Vec::new(),
+            corrections: Vec::new(),
+            seconds: 0.0,
+        }
+    }
+
+    fn add(&mut self, frame: &TrackedFrame, controller: &SweepController) -> Result<(), CompoundError> {
+        let started = Instant::now();
+        if self.compounder.is_none() {
+            let geometry = planned_geometry(controller, frame, self.options)?;
+            let mut compounder = Compounder::new(
+                geometry,
+                self.options.compound.clone(),
+                self.options.compounder.clone(),
+            )?;
+            compounder.set_segment_correction(0, controller.segment_correction_of(0));
+            for (segment, correction) in &self.corrections {
+                compounder.set_segment_correction(*segment, *correction);
+            }
+            self.compounder = Some(compounder);
+        }
+        if let Some(compounder) = self.compounder.as_mut() {
+            compounder.add_frame(frame)?;
+        }
+        self.frames.push(frame.clone());
+        self.seconds += started.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    fn correct(&mut self, segment: SegmentId, reference_from_segment: Isometry3<f64>) {
+        self.corrections.push((segment, reference_from_segment));
+        if let Some(compounder) = self.compounder.as_mut() {
+            compounder.set_segment_correction(segment, reference_from_segment);
+        }
+    }
+
+    fn finish(mut self, recorded_frames: usize, device_errors: Vec<String>) -> Result<RunResult, RunError> {
+        let started = Instant::now();
+        let volume = match self.compounder.as_mut() {
+            Some(compounder) => Some(compounder.snapshot()?),
+            None => None,
+        };
+        self.seconds += started.elapsed().as_secs_f64();
+        Ok(RunResult {
+            volume,
+            backend: self.compounder.as_ref().map(|c| c.backend_info().clone()),
+            frames: self.frames,
+            corrections: self.corrections,
+            compound_seconds: self.seconds,
+            recorded_frames,
+            device_errors,
+        })
+    }
+}
+
+/// The live volume's box: the footprint of every planned pose's image in the object frame at the start,
+/// plus a margin (re-registered segments land inside it up to the registration error).
+fn planned_geometry(
+    controller: &SweepController,
+    frame: &TrackedFrame,
+    options: &RunOptions,
+) -> Result<VolumeGeometry, CompoundError> {
+    let path = controller
+        .log()
+        .initial_path
+        .as_ref()
+        .ok_or(CompoundError::NoValidFrames)?;
+    let object_from_base = controller.segment_correction_of(0).to_homogeneous();
+    let (w, h) = (f64::from(frame.image.width()), f64::from(frame.image.height()));
+    let corners = [
+        Vector4::new(0.0, 0.0, 0.0, 1.0),
+        Vector4::new(w, 0.0, 0.0, 1.0),
+        Vector4::new(0.0, h, 0.0, 1.0),
+        Vector4::new(w, h, 0.0, 1.0),
+    ];
+    let probe_from_image = controller.probe_from_image().unwrap_or_else(Matrix4::identity);
+    let mut lo = Vector3::repeat(f64::INFINITY);
+    let mut hi = Vector3::repeat(f64::NEG_INFINITY);
+    for pose in path.poses() {
+        let object_from_image = object_from_base * pose.to_homogeneous() * probe_from_image;
+        for c in &corners {
+            let p = (object_from_image * c).xyz();
+            lo = lo.inf(&p);
+            hi = hi.sup(&p);
+        }
+    }
+    let margin = Vector3::repeat(options.volume_margin_mm);
+    let (lo, hi) = (lo - margin, hi + margin);
+    let spacing = options.spacing_mm;
+    let dims = [0, 1, 2].map(|i| (((hi[i] - lo[i]) / spacing).ceil() as u32).max(1) + 1);
+    Ok(VolumeGeometry::new(
+        Point3::from(lo).coords,
+        Vector3::repeat(spacing),
+        dims,
+    )?)
+}
+
+/// The same frames compounded without motion compensation (what a conventional robotic system would give):
+/// every segment mapped with the first segment's correction, on PLUS's automatic extent.
+pub fn uncompensated_volume(
+    result: &RunResult,
+    object_from_base: &Isometry3<f64>,
+    options: &RunOptions,
+) -> Result<Option<Volume>, CompoundError> {
+    if result.frames.is_empty() {
+        return Ok(None);
+    }
+    let frames: Vec<TrackedFrame> = result
+        .frames
+        .iter()
+        .map(|f| TrackedFrame {
+            reference_from_image: object_from_base.to_homogeneous() * f.reference_from_image,
+            segment: 0,
+            ..f.clone()
+        })
+        .collect();
+    let spec = GeometrySpec::Auto {
+        spacing_mm: [options.spacing_mm; 3],
+        recompute_spacing_z: false,
+    };
+    let compounded = compound(&frames, &spec, &options.compound, &options.compounder, |_, _| {})?;
+    Ok(Some(compounded.volume))
+}

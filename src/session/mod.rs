@@ -1,0 +1,4 @@
+//! Complete sweeps with concrete devices: the digital twin ([`twin`]). Only this layer (and the CLI on top
+//! of it) picks devices; the controller below it knows only the role traits.
+
+pub mod twin;

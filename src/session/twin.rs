@@ -1,0 +1,324 @@
+//! A sweep on the digital twin: builds the simulated devices of a scenario, calibrates the camera the way
+//! the paper does (paired points), runs the controller, and writes the volumes, the recording and the
+//! report into the output folder. Whatever happens, everything recorded is written.
+//!
+//! ```text
+//!   Scenario --Sim::new--> robot, probe, camera, markers (+ ground truth)
+//!        |                      |
+//!        |      hand-eye calibration from 8 noisy point pairs (paper Sec. II-B) -> base_from_camera
+//!        v                      v
+//!   run_sweep(SweepController) --> volume.mha, volume_uncompensated.mha, recording.igs.mha, report.{json,html}
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use marus_drivers::Clock;
+use marus_drivers::sim::{Scenario, Sim, SimClock, SimHandle, SimOptions};
+use marus_engine::compound::{BackendChoice, CompoundConfig, CompounderOptions, Method};
+use marus_engine::io::write_volume;
+use marus_pipeline::calibration::calibrate_hand_eye;
+use marus_pipeline::calibration::robust::RobustParams;
+use nalgebra::{Isometry3, Point3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+use crate::controller::recorder::Recorder;
+use crate::controller::runner::{Devices, Pacing, RunOptions, run_sweep, uncompensated_volume};
+use crate::controller::{ControllerConfig, SweepController};
+use crate::report::{self, SweepReport, Truth};
+
+impl Truth for SimHandle {
+    fn base_from_object(&self, t_s: f64) -> Isometry3<f64> {
+        SimHandle::base_from_object(self, t_s)
+    }
+    fn line_object_mm(&self) -> Vec<Point3<f64>> {
+        SimHandle::line_object_mm(self, 0.5)
+    }
+    fn vessels_object(&self) -> Vec<(Vec<Point3<f64>>, f64)> {
+        SimHandle::vessels_object(self)
+            .into_iter()
+            .map(|v| (v.centerline_mm, v.radius_mm))
+            .collect()
+    }
+    fn motion_starts_s(&self) -> Vec<Option<f64>> {
+        SimHandle::motion_start_times_s(self)
+    }
+}
+
+/// Why a twin sweep could not be run (a sweep that aborts is not an error: see the report).
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    /// The twin could not be built.
+    #[error("digital twin: {0}")]
+    Sim(#[from] marus_drivers::sim::SimError),
+    /// The camera calibration failed.
+    #[error("hand-eye calibration: {0}")]
+    Calibration(String),
+    /// The run failed.
+    #[error(transparent)]
+    Run(#[from] crate::controller::runner::RunError),
+    /// Writing an output failed.
+    #[error("writing {path}: {message}")]
+    Output {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        message: String,
+    },
+}
+
+/// Settings of a twin sweep that are not in the scenario.
+#[derive(Debug, Clone)]
+pub struct TwinOptions {
+    /// Voxel spacing of the volumes, mm.
+    pub spacing_mm: f64,
+    /// Compounding method.
+    pub method: Method,
+    /// Compounding backend.
+    pub backend: BackendChoice,
+    /// Noise of the calibration point pairs (camera and robot), mm; 0 uses the true `base_from_camera`.
+    pub calibration_noise_mm: f64,
+    /// Sweeps longer than this (simulated time) are aborted, s.
+    pub max_duration_s: f64,
+    /// The twin's own settings (robot, probe, camera, markers).
+    pub sim: SimOptions,
+}
+
+impl Default for TwinOptions {
+    fn default() -> Self {
+        Self {
+            spacing_mm: 0.5,
+            method: Method::Nearest,
+            backend: BackendChoice::Auto,
+            calibration_noise_mm: 0.3,
+            max_duration_s: 600.0,
+            sim: SimOptions::default(),
+        }
+    }
+}
+
+/// The files a sweep leaves.
+#[derive(Debug, Clone)]
+pub struct SweepFiles {
+    /// `volume.mha` (absent when nothing was compounded).
+    pub volume: Option<PathBuf>,
+    /// `volume_uncompensated.mha`.
+    pub volume_uncompensated: Option<PathBuf>,
+    /// `recording.igs.mha`.
+    pub recording: Option<PathBuf>,
+    /// `report.json`.
+    pub report_json: PathBuf,
+    /// `report.html`.
+    pub report_html: PathBuf,
+}
+
+struct SimPacing {
+    clock: SimClock,
+}
+
+impl Pacing for SimPacing {
+    fn now_s(&self) -> f64 {
+        self.clock.now_s()
+    }
+    fn advance(&mut self, dt_s: f64) {
+        self.clock.advance(dt_s);
+    }
+}
+
+/// The paper's calibration (Sec. II-B) on the twin: eight chessboard intersections on two boards at
+/// different heights, measured by the camera and touched with the robot, with noise; `base_from_camera`
+/// by the pipeline's robust fit. Returns the estimate and its RMS residual.
+pub fn simulated_calibration(
+    truth_base_from_camera: &Isometry3<f64>,
+    workspace_centre: &Point3<f64>,
+    noise_mm: f64,
+    seed: u64,
+) -> Result<(Isometry3<f64>, f64), SessionError> {
+    if noise_mm <= 0.0 {
+        return Ok((*truth_base_from_camera, 0.0));
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xca11_b4a7);
+    let noise = Normal::new(0.0, noise_mm).map_err(|e| SessionError::Calibration(e.to_string()))?;
+    let mut camera = Vec::new();
+    let mut base = Vec::new();
+    for board in 0..2 {
+        let height = if board == 0 { 0.0 } else { 80.0 };
+        for corner in 0..4 {
+            let x = if corner % 2 == 0 { -60.0 } else { 60.0 } + rng.random_range(-10.0..10.0);
+            let y = if corner / 2 == 0 { -40.0 } else { 40.0 } + rng.random_range(-10.0..10.0);
+            let p_base = workspace_centre + Vector3::new(x + f64::from(board) * 30.0, y, height);
+            let jitter =
+                |rng: &mut ChaCha8Rng| Vector3::new(noise.sample(rng), noise.sample(rng), noise.sample(rng));
+            base.push(p_base + jitter(&mut rng));
+            camera.push(truth_base_from_camera.inverse() * p_base + jitter(&mut rng));
+        }
+    }
+    let calibration = calibrate_hand_eye(&camera, &base, &RobustParams::default())
+        .map_err(|e| SessionError::Calibration(e.to_string()))?;
+    Ok((calibration.base_from_camera, calibration.rms_mm))
+}
+
+/// Runs `scenario` on the twin and writes everything into `out_dir`. `progress` sees the controller
+/// after every loop iteration.
+pub fn run_twin_sweep(
+    scenario: Scenario,
+    options: &TwinOptions,
+    out_dir: &Path,
+    progress: &mut dyn FnMut(&SweepController, f64),
+) -> Result<(SweepReport, SweepFiles), SessionError> {
+    let output = |name: &str| out_dir.join(name);
+    std::fs::create_dir_all(out_dir).map_err(|e| SessionError::Output {
+        path: out_dir.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    let seed = scenario.noise.seed;
+    let sweep_speed = scenario.sweep.speed_mm_s;
+    let sweep_force = scenario.sweep.force_n;
+    let mut sim = Sim::new(scenario, options.sim.clone())?;
+    let handle: SimHandle = sim.handle.clone();
+    let truth_base_from_object = handle.base_from_object(0.0);
+    let (base_from_camera, calibration_rms_mm) = simulated_calibration(
+        &handle.base_from_camera(),
+        &Point3::from(truth_base_from_object.translation.vector),
+        options.calibration_noise_mm,
+        seed,
+    )?;
+    let config = ControllerConfig {
+        sweep_speed_mm_s: sweep_speed,
+        contact_force_n: sweep_force,
+        safety: marus_drivers::SafetyLimits {
+            ..options.sim.robot.limits.clone()
+        },
+        ..ControllerConfig::default()
+    };
+    let object_from_base = truth_base_from_object.inverse();
+    let mut controller =
+        SweepController::new(config, handle.intrinsics(), base_from_camera, object_from_base);
+    let recording_path = output("recording.igs.mha");
+    let mut recorder = Recorder::create(&recording_path).map_err(|e| SessionError::Output {
+        path: recording_path.clone(),
+        message: e.to_string(),
+    })?;
+    let run_options = RunOptions {
+        compound: CompoundConfig {
+            method: options.method,
+            ..CompoundConfig::default()
+        },
+        compounder: CompounderOptions {
+            backend: options.backend,
+            ..CompounderOptions::default()
+        },
+        spacing_mm: options.spacing_mm,
+        max_duration_s: options.max_duration_s,
+        ..RunOptions::default()
+    };
+    let mut pacing = SimPacing {
+        clock: sim.clock.clone(),
+    };
+    let mut path_reported = false;
+    let mut observe = |controller: &SweepController, now_s: f64| {
+        if let Some(path) = controller.path() {
+            if !path_reported {
+                let points: Vec<Point3<f64>> = path
+                    .poses()
+                    .iter()
+                    .map(|p| Point3::from(p.translation.vector))
+                    .collect();
+                handle.set_planned_path(&points);
+                path_reported = true;
+            }
+            handle.report_sweep_progress(controller.status().progress);
+        }
+        progress(controller, now_s);
+    };
+    let mut devices = Devices {
+        robot: &mut sim.robot,
+        ultrasound: &mut sim.ultrasound,
+        camera: &mut sim.camera,
+        markers: &mut sim.markers,
+    };
+    let result = run_sweep(
+        &mut devices,
+        &mut pacing,
+        &mut controller,
+        &mut recorder,
+        &run_options,
+        &mut observe,
+    );
+    // The recording is finished whatever the run's outcome (the recorder also does it when dropped).
+    let recorded = recorder.finish();
+    let result = result?;
+    let recording = match recorded {
+        Ok(_) => Some(recording_path),
+        Err(crate::controller::recorder::RecordError::Empty) => None,
+        Err(e) => {
+            return Err(SessionError::Output {
+                path: recording_path,
+                message: e.to_string(),
+            });
+        }
+    };
+    let write = |name: &str, volume: &marus_engine::Volume| -> Result<PathBuf, SessionError> {
+        let path = output(name);
+        write_volume(&path, volume, marus_engine::io::VolumeWriteOptions::default()).map_err(|e| {
+            SessionError::Output {
+                path: path.clone(),
+                message: e.to_string(),
+            }
+        })?;
+        Ok(path)
+    };
+    let volume_path = result
+        .volume
+        .as_ref()
+        .map(|v| write("volume.mha", v))
+        .transpose()?;
+    let uncompensated =
+        uncompensated_volume(&result, &object_from_base, &run_options).map_err(|e| SessionError::Output {
+            path: output("volume_uncompensated.mha"),
+            message: e.to_string(),
+        })?;
+    let uncompensated_path = uncompensated
+        .as_ref()
+        .map(|v| write("volume_uncompensated.mha", v))
+        .transpose()?;
+
+    let truth: &dyn Truth = &handle;
+    let mut sweep_report = report::build(
+        &controller,
+        &result,
+        uncompensated.as_ref(),
+        Some(truth),
+        &run_options,
+    );
+    sweep_report.calibration_rms_mm = Some(calibration_rms_mm);
+    let report_json = output("report.json");
+    let report_html = output("report.html");
+    report::write_json(&report_json, &sweep_report).map_err(|e| SessionError::Output {
+        path: report_json.clone(),
+        message: e,
+    })?;
+    report::html::write(
+        &report_html,
+        &sweep_report,
+        &controller,
+        result.volume.as_ref(),
+        uncompensated.as_ref(),
+        Some(truth),
+    )
+    .map_err(|e| SessionError::Output {
+        path: report_html.clone(),
+        message: e,
+    })?;
+    Ok((
+        sweep_report,
+        SweepFiles {
+            volume: volume_path,
+            volume_uncompensated: uncompensated_path,
+            recording,
+            report_json,
+            report_html,
+        },
+    ))
+}
