@@ -96,6 +96,8 @@ pub trait Kernels {
     fn resolve(&mut self, fill: &[FillParams]) -> Result<Vec<u8>, CompoundError>;
     /// Voxel states of the whole volume.
     fn states(&mut self) -> Result<Vec<u32>, CompoundError>;
+    /// Blocks until submitted work has finished (timing, benchmarks).
+    fn wait_idle(&mut self) -> Result<(), CompoundError>;
 }
 
 /// The backend in use.
@@ -170,6 +172,9 @@ impl Kernels for Backend {
     }
     fn states(&mut self) -> Result<Vec<u32>, CompoundError> {
         self.inner_mut().states()
+    }
+    fn wait_idle(&mut self) -> Result<(), CompoundError> {
+        self.inner_mut().wait_idle()
     }
 }
 

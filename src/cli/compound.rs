@@ -1,6 +1,21 @@
 //! `marus compound`: tracked sequence -> volume, with PLUS config semantics.
+//!
+//! Without `--config` the per-frame `ImageToReferenceTransform` (or the transform named by
+//! `--image-to-reference`) places each frame; with `--config` the config's `CoordinateDefinitions`
+//! complete the transform chain and its `VolumeReconstruction` parameters apply, each flag overriding
+//! its PLUS counterpart. The output extent is PLUS's automatic one (as PLUS's `VolumeReconstructor`).
 
 use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use marus_engine::compound::{
+    BackendChoice, CompoundConfig, Compounder, CompounderOptions, Compounding, GeometrySpec,
+    HoleFillingElement, Method, plus_auto_geometry, plus_geometry,
+};
+use marus_engine::io::{
+    ReadLimits, VolumeWriteOptions, frames_from_sequence, read_plus_config, read_sequence, write_volume,
+};
 
 /// `marus compound --input SEQ [--config PLUS.xml] [--image-to-reference NAME] --output OUT.(mha|nrrd) ...`
 #[derive(clap::Args, Debug)]
@@ -34,6 +49,138 @@ pub struct Args {
     pub backend: String,
 }
 
+/// Spacing when neither `--spacing` nor a config gives one, mm.
+const DEFAULT_SPACING_MM: f64 = 0.5;
+
 pub fn run(args: &Args) -> anyhow::Result<()> {
-    anyhow::bail!("`marus compound` is not built yet (issue 2): {args:?}")
+    let backend = BackendChoice::parse(&args.backend)
+        .with_context(|| format!("--backend {:?}: expected auto, gpu or cpu", args.backend))?;
+    let plus = args
+        .config
+        .as_ref()
+        .map(|p| read_plus_config(p).with_context(|| format!("reading config {}", p.display())))
+        .transpose()?;
+    let reconstruction = plus.as_ref().and_then(|p| p.reconstruction.as_ref());
+    if let (Some(path), None) = (&args.config, reconstruction) {
+        bail!("{}: no VolumeReconstruction element", path.display());
+    }
+
+    let mut config = match reconstruction {
+        Some(r) => CompoundConfig::from_plus(r).with_context(|| format!("config {:?}", args.config))?,
+        None => CompoundConfig::default(),
+    };
+    if let Some(m) = &args.method {
+        config.method =
+            Method::parse(m).with_context(|| format!("--method {m:?}: expected pnn, linear or vnn"))?;
+    }
+    if let Some(c) = &args.compounding {
+        config.compounding = Compounding::parse(c)
+            .with_context(|| format!("--compounding {c:?}: expected mean, max or latest"))?;
+    }
+    if args.fill_holes && config.hole_filling.is_empty() {
+        // PLUS's documented default element.
+        config.hole_filling = vec![HoleFillingElement::Stick {
+            length_limit: 9,
+            sticks_to_use: 1,
+        }];
+    }
+    config.validate()?;
+
+    let started = Instant::now();
+    let sequence = read_sequence(&args.input, &ReadLimits::default())
+        .with_context(|| format!("reading sequence {}", args.input.display()))?;
+    let transform = args.image_to_reference.as_deref().unwrap_or("ImageToReference");
+    let frames = frames_from_sequence(&sequence, plus.as_ref(), transform)
+        .with_context(|| format!("placing the frames of {} with {transform}", args.input.display()))?;
+
+    let spec = match (reconstruction, args.spacing) {
+        (_, Some(s)) => GeometrySpec::Auto {
+            spacing_mm: [s; 3],
+            recompute_spacing_z: false,
+        },
+        (Some(r), None) => plus_geometry(r, false)?,
+        (None, None) => GeometrySpec::Auto {
+            spacing_mm: [DEFAULT_SPACING_MM; 3],
+            recompute_spacing_z: false,
+        },
+    };
+    let geometry = match spec {
+        GeometrySpec::Auto {
+            spacing_mm,
+            recompute_spacing_z,
+        } => plus_auto_geometry(
+            &frames,
+            spacing_mm,
+            config.mask.effective_clip(),
+            recompute_spacing_z,
+        )?,
+        GeometrySpec::Explicit(g) => g,
+    };
+    let options = CompounderOptions {
+        backend,
+        ..CompounderOptions::default()
+    };
+    let mut compounder = Compounder::new(geometry, config.clone(), options)?;
+
+    let bar = indicatif::ProgressBar::new(frames.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames ({per_sec}, eta {eta})")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let compound_started = Instant::now();
+    let step = config.skip_interval as usize;
+    let mut skipped_interval = 0u64;
+    for (i, frame) in frames.iter().enumerate() {
+        if i % step == 0 {
+            compounder.add_frame(frame)?;
+        } else {
+            skipped_interval += 1;
+        }
+        bar.inc(1);
+    }
+    let volume = compounder.snapshot()?;
+    bar.finish_and_clear();
+    let seconds = compound_started.elapsed().as_secs_f64();
+    write_volume(&args.output, &volume, VolumeWriteOptions::default())
+        .with_context(|| format!("writing {}", args.output.display()))?;
+
+    let stats = compounder.stats();
+    let used = stats.frames_accepted - stats.frames_outside;
+    println!(
+        "compounded {used} of {} frames ({} invalid, {} outside the volume, {skipped_interval} left out by SkipInterval)",
+        frames.len(),
+        stats.frames_skipped,
+        stats.frames_outside
+    );
+    let g = compounder.geometry();
+    println!(
+        "volume {}x{}x{} voxels of {:.3}x{:.3}x{:.3} mm, origin ({:.4}, {:.4}, {:.4}) mm -> {}",
+        g.dims[0],
+        g.dims[1],
+        g.dims[2],
+        g.spacing_mm[0],
+        g.spacing_mm[1],
+        g.spacing_mm[2],
+        g.origin_mm[0],
+        g.origin_mm[1],
+        g.origin_mm[2],
+        args.output.display()
+    );
+    println!(
+        "method {}, compounding {}, hole filling {}, {}",
+        config.method.name(),
+        config.compounding.name(),
+        if config.hole_filling.is_empty() {
+            "off".to_string()
+        } else {
+            format!("{:?}", config.hole_filling)
+        },
+        compounder.backend_info()
+    );
+    println!(
+        "{:.1} frames/s compounding ({seconds:.2} s), {:.2} s in total",
+        stats.frames_accepted as f64 / seconds.max(1e-9),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
 }

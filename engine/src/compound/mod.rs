@@ -410,6 +410,12 @@ impl Compounder {
         Ok(())
     }
 
+    /// Compounds pending frames and blocks until the backend has finished (for timing).
+    pub fn finish(&mut self) -> Result<(), CompoundError> {
+        self.flush()?;
+        self.kernels.wait_idle()
+    }
+
     /// The current volume: every kept frame compounded, hole filling applied if configured.
     pub fn snapshot(&mut self) -> Result<Volume, CompoundError> {
         self.flush()?;

@@ -176,6 +176,10 @@ impl Kernels for CpuKernels {
         Ok(unpack_slabs(&words, &counts))
     }
 
+    fn wait_idle(&mut self) -> Result<(), CompoundError> {
+        Ok(())
+    }
+
     fn states(&mut self) -> Result<Vec<u32>, CompoundError> {
         Ok(self.state.iter().flat_map(|s| plain(s)).collect())
     }

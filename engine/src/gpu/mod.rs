@@ -600,6 +600,13 @@ impl Kernels for GpuKernels {
         Ok(unpack_slabs(&words, &counts))
     }
 
+    fn wait_idle(&mut self) -> Result<(), CompoundError> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(gpu_error)?;
+        self.check()
+    }
+
     fn states(&mut self) -> Result<Vec<u32>, CompoundError> {
         let mut out = Vec::new();
         for s in &self.slabs {
