@@ -2,6 +2,7 @@
 //! rewritten); the readers must return `Ok` or an error naming the file, never panic, and never
 //! hand back more data than `ReadLimits` allows.
 #![allow(clippy::unwrap_used)]
+#![allow(clippy::float_cmp)]
 
 use std::path::Path;
 
@@ -33,6 +34,43 @@ fn sequence_bytes(compress: bool) -> Vec<u8> {
     let path = dir.path().join("s.mha");
     write_sequence(&path, &seq, compress).unwrap();
     std::fs::read(path).unwrap()
+}
+
+/// The real header of `shared/plus/SpinePhantomFreehand.igs.mha` (frames 0 and 1, all their fields),
+/// with `DimSize` and the data shrunk to two 8x6 frames so that each case stays fast.
+fn spine_phantom_header_bytes() -> Vec<u8> {
+    let shared = std::env::var_os("MARUS_SHARED_DIR").map_or_else(
+        || std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared"),
+        std::path::PathBuf::from,
+    );
+    let path = shared.join("plus/SpinePhantomFreehand.igs.mha");
+    let bytes =
+        std::fs::read(&path).unwrap_or_else(|e| panic!("PLUS test data missing ({}): {e}", path.display()));
+    let end = bytes
+        .windows(24)
+        .position(|w| w == b"ElementDataFile = LOCAL\n")
+        .unwrap();
+    let text = String::from_utf8_lossy(&bytes[..end]);
+    let mut out = String::new();
+    for line in text.lines() {
+        let keep = !line.starts_with("Seq_Frame")
+            || line.starts_with("Seq_Frame0000")
+            || line.starts_with("Seq_Frame0001");
+        if line.starts_with("DimSize") {
+            out.push_str("DimSize = 8 6 2\n");
+        } else if line.starts_with("CompressedData") {
+            if line.starts_with("CompressedData ") {
+                out.push_str("CompressedData = False\n");
+            }
+        } else if keep {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    out.push_str("ElementDataFile = LOCAL\n");
+    let mut v = out.into_bytes();
+    v.extend((0..96u8).map(|i| i.wrapping_mul(7)));
+    v
 }
 
 fn volume_bytes(name: &str, compress: bool) -> Vec<u8> {
@@ -173,10 +211,15 @@ proptest! {
 
     #[test]
     fn mutated_sequences_never_panic_and_respect_limits(
-        compress in any::<bool>(),
+        seed in 0usize..3,
         edits in prop::collection::vec(edit(), 1..6),
     ) {
-        let bytes = apply(sequence_bytes(compress), &edits);
+        let original = match seed {
+            0 => sequence_bytes(false),
+            1 => sequence_bytes(true),
+            _ => spine_phantom_header_bytes(),
+        };
+        let bytes = apply(original, &edits);
         match parse_sequence_from_bytes(&bytes, Path::new("fuzz.igs.mha"), &limits()) {
             Ok(seq) => {
                 prop_assert!(seq.frames.len() as u64 <= limits().max_frames);
@@ -228,6 +271,10 @@ fn unmutated_seeds_parse() {
                 .unwrap();
         assert_eq!(v.voxels[59], 177);
     }
+    let real = parse_sequence_from_bytes(&spine_phantom_header_bytes(), Path::new("s"), &limits()).unwrap();
+    assert_eq!(real.frames.len(), 2);
+    assert_eq!(real.frames[1].transforms.len(), 3);
+    assert_eq!(real.frames[1].timestamp_s, Some(215.190_114));
     let c = parse_plus_config_from_bytes(CONFIG.as_bytes(), Path::new("c"), &limits()).unwrap();
     assert_eq!(c.transforms.len(), 2);
     // The seeds are within the small cap, and a 100x claim is not.
