@@ -3,6 +3,7 @@
 //! (`ros`: iiwa_stack, Azure Kinect) and replay of recordings. Drivers know the traits, never the controller.
 
 pub mod device;
+pub mod igtl;
 pub mod sim;
 
 pub use device::{
