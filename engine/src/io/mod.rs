@@ -28,6 +28,19 @@
 //! Conventions at this boundary: PLUS matrices are row-major in files and map points of `From` to
 //! `To`, so `ProbeToTracker` is marus `tracker_from_probe`; image pixel `(column, row)` maps through
 //! `ImageToReference` to millimetres in the reference space.
+//!
+//! Where these readers decide something PLUS does not, or differ from it on purpose:
+//! - a sequence without `UltrasoundImageOrientation` is taken as MF with a warning (IGSIO's NRRD
+//!   reader does the same; its MetaImage reader fails); an unknown value, or a pair IGSIO has no
+//!   flip rule for (e.g. `MNA` -> MF, `FM` B-mode -> MF), is an error, as in PLUS;
+//! - a per-frame transform without a `...TransformStatus` counts as OK (files from before PLUS 2.0);
+//! - a transform whose status is OK but whose matrix is NaN, not affine or singular is an error naming
+//!   the frame and field; with any other status it only makes the frame invalid;
+//! - numbers that do not parse are errors (PLUS would read a prefix or keep a default);
+//! - `AnatomicalOrientation` and `CenterOfRotation` are kept in the header but do not change the
+//!   geometry (ITK also takes the direction from `TransformMatrix`);
+//! - not read: `ElementDataFile = LIST` or slice-file patterns, `BinaryData = False`, NRRD `bzip2`
+//!   and `hex` encodings, 3D frames in sequences, 4D volumes (all give [`IoError::Unsupported`]).
 
 mod element;
 mod error;
