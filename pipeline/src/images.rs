@@ -6,6 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
+pub use image;
 use image::{DynamicImage, ImageBuffer, ImageReader, Limits, Luma, RgbImage};
 
 /// Depth image: z along the optical axis in millimetres, registered to colour; 0 = no reading.

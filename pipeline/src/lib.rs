@@ -8,6 +8,7 @@ pub mod line;
 pub mod markers;
 pub mod monitor;
 pub mod normals;
+pub mod overlay;
 pub mod planning;
 pub mod registration;
 pub mod synthetic;
