@@ -4,6 +4,7 @@
 
 pub mod device;
 pub mod igtl;
+pub mod ros;
 pub mod sim;
 
 pub use device::{

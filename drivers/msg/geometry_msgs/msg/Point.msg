@@ -1,0 +1,4 @@
+# Position, metres.
+float64 x
+float64 y
+float64 z

@@ -1,0 +1,5 @@
+# Orientation as a unit quaternion.
+float64 x
+float64 y
+float64 z
+float64 w

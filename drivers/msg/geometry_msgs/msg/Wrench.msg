@@ -1,0 +1,3 @@
+# Force (N) and torque (Nm).
+Vector3 force
+Vector3 torque

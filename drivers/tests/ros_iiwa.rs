@@ -1,0 +1,405 @@
+//! The iiwa driver against a real ROS 1 master and a rospy robot (`tests/ros/iiwa_standin.py`) speaking
+//! iiwa_stack's topics, services and message definitions. Each test starts its own `roscore` on a free
+//! port and tears everything down on exit, pass or fail.
+
+#![cfg(feature = "ros")]
+#![allow(clippy::unwrap_used, clippy::too_many_lines)]
+
+#[path = "ros/harness.rs"]
+mod harness;
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use harness::{RosMaster, StandIn, wait_for, wall_s};
+use marus_drivers::ros::{RosIiwa, RosIiwaConfig};
+use marus_drivers::{
+    DeviceError, RobotArm, RobotCommand, SafetyLimits, SafetyViolation, SystemClock, WorkspaceBox,
+};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use serde_json::Value;
+
+const SETPOINT_RATE_HZ: f64 = 50.0;
+
+fn limits() -> SafetyLimits {
+    SafetyLimits {
+        max_force_n: 15.0,
+        max_speed_mm_s: 40.0,
+        workspace: WorkspaceBox {
+            min_mm: Point3::new(300.0, -300.0, 100.0),
+            max_mm: Point3::new(800.0, 300.0, 600.0),
+        },
+        max_state_age_s: 0.1,
+    }
+}
+
+/// The stand-in's start pose: (500, 0, 300) mm, probe pointing down (180 degrees about x).
+fn probe_down() -> UnitQuaternion<f64> {
+    UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+}
+
+fn at(x: f64, y: f64, z: f64) -> Isometry3<f64> {
+    Isometry3::from_parts(Translation3::new(x, y, z), probe_down())
+}
+
+fn start(master: &RosMaster) -> (StandIn, RosIiwa) {
+    let gen_dir = master.scratch().join("gen");
+    let standin = StandIn::spawn(
+        master,
+        "iiwa_standin.py",
+        &[
+            "--gen-dir".into(),
+            gen_dir.display().to_string(),
+            "--rate-hz".into(),
+            "100".into(),
+        ],
+    );
+    let config = RosIiwaConfig {
+        master_uri: master.uri.clone(),
+        setpoint_rate_hz: SETPOINT_RATE_HZ,
+        max_rotation_speed_deg_s: 10.0,
+        connect_timeout_s: 20.0,
+        service_timeout_s: 5.0,
+        ..RosIiwaConfig::default()
+    };
+    let arm = RosIiwa::connect(config, limits(), Arc::new(SystemClock::new())).expect("the driver connects");
+    (standin, arm)
+}
+
+fn events<'a>(dump: &'a Value, kind: &str) -> Vec<&'a Value> {
+    dump["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["event"] == kind)
+        .collect()
+}
+
+fn index_of_first(dump: &Value, kind: &str) -> Option<usize> {
+    dump["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .position(|e| e["event"] == kind)
+}
+
+fn floats(v: &Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
+fn command(target: Isometry3<f64>, force: Option<f64>, speed: f64) -> RobotCommand {
+    RobotCommand {
+        base_from_probe: target,
+        contact_force_n: force,
+        max_speed_mm_s: speed,
+    }
+}
+
+/// Waits until the measured pose is within 0.01 mm of `target`; returns the measured translation (mm).
+fn wait_until_at(arm: &mut RosIiwa, target: &Isometry3<f64>, timeout: Duration) -> Vector3<f64> {
+    wait_for("the robot to reach the target", timeout, || {
+        let state = arm.latest_state().ok().flatten()?;
+        let t = state.value.base_from_probe.translation.vector;
+        ((t - target.translation.vector).norm() < 0.01).then_some(t)
+    })
+}
+
+#[test]
+fn poses_limits_and_force_mode_reach_the_robot_as_iiwa_stack_expects() {
+    let master = RosMaster::start();
+    let (mut standin, mut arm) = start(&master);
+
+    // The state comes back in mm: the stand-in starts at (0.5, 0, 0.3) m.
+    let state = arm.latest_state().unwrap().expect("a state after connect");
+    let t = state.value.base_from_probe.translation.vector;
+    assert!((t - Vector3::new(500.0, 0.0, 300.0)).norm() < 1e-9, "{t}");
+    assert!(state.value.base_from_probe.rotation.angle_to(&probe_down()) < 1e-9);
+    assert!(!state.value.halted);
+
+    // Before any motion: SmartServo's limits lowered, position control selected, nothing commanded.
+    let before = standin.dump();
+    assert!(events(&before, "pose").is_empty());
+    let joint = events(&before, "joint_limits");
+    assert_eq!(joint.len(), 1);
+    assert_eq!(joint[0]["joint_relative_velocity"], 0.1);
+    assert_eq!(joint[0]["joint_relative_acceleration"], 0.1);
+    assert_eq!(joint[0]["override_joint_acceleration"], -1.0);
+    let lin = events(&before, "lin_limits");
+    assert_eq!(lin.len(), 1);
+    assert_eq!(
+        floats(&lin[0]["linear"]),
+        vec![0.04; 3],
+        "40 mm/s = 0.04 m/s, not iiwa_stack's 1 m/s"
+    );
+    for w in floats(&lin[0]["angular"]) {
+        assert!((w - 10f64.to_radians()).abs() < 1e-12);
+    }
+    let modes = events(&before, "control_mode");
+    assert_eq!(modes.len(), 1);
+    assert_eq!(modes[0]["control_mode"], 0);
+
+    // A 24.5 mm move at 40 mm/s: streamed in steps of at most 40 / 50 = 0.8 mm, arriving in metres.
+    let target = at(520.0, 10.0, 290.0);
+    let started = Instant::now();
+    arm.command(&command(target, None, 40.0)).unwrap();
+    let reached = wait_until_at(&mut arm, &target, Duration::from_secs(10));
+    let travel_s = started.elapsed().as_secs_f64();
+    assert!((reached - Vector3::new(520.0, 10.0, 290.0)).norm() < 0.01);
+    let moved = standin.dump();
+    let poses = events(&moved, "pose");
+    let last = poses.last().unwrap();
+    let last_position = floats(&last["position"]);
+    for (got, want) in last_position.iter().zip([0.52, 0.01, 0.29]) {
+        assert!(
+            (got - want).abs() < 1e-12,
+            "setpoint in metres: {last_position:?}"
+        );
+    }
+    let q = floats(&last["orientation"]);
+    let sent = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[3], q[0], q[1], q[2]));
+    assert!(sent.angle_to(&probe_down()) < 1e-9);
+    assert_eq!(last["frame_id"], "iiwa_link_0");
+    let mut previous = [0.5, 0.0, 0.3];
+    let mut largest_step_mm: f64 = 0.0;
+    for (i, pose) in poses.iter().enumerate() {
+        let p = floats(&pose["position"]);
+        let step_mm = 1000.0
+            * ((p[0] - previous[0]).powi(2) + (p[1] - previous[1]).powi(2) + (p[2] - previous[2]).powi(2))
+                .sqrt();
+        largest_step_mm = largest_step_mm.max(step_mm);
+        previous = [p[0], p[1], p[2]];
+        if i > 0 {
+            assert!(
+                pose["seq"].as_u64() > poses[i - 1]["seq"].as_u64(),
+                "seq increases"
+            );
+        }
+    }
+    assert!(
+        largest_step_mm <= 0.8 + 1e-9,
+        "largest setpoint step {largest_step_mm} mm"
+    );
+    assert!(poses.len() >= 30, "{} setpoints for 24.5 mm", poses.len());
+    // Speed limits were lowered before the first setpoint.
+    let first_pose = index_of_first(&moved, "pose").unwrap();
+    assert!(index_of_first(&moved, "joint_limits").unwrap() < first_pose);
+    assert!(index_of_first(&moved, "lin_limits").unwrap() < first_pose);
+    // The robot moved at the lowered limit, and the trip took at least distance / speed.
+    let top_speed = moved["max_speed_seen_m_s"].as_f64().unwrap();
+    assert!(top_speed <= 0.04 + 1e-9, "robot speed {top_speed} m/s");
+    let stream_s = poses.last().unwrap()["t"].as_f64().unwrap() - poses[0]["t"].as_f64().unwrap();
+    let minimum_s = 24.49 / 40.0 - 2.0 / SETPOINT_RATE_HZ;
+    assert!(
+        stream_s >= minimum_s && travel_s >= minimum_s,
+        "streamed over {stream_s:.3} s, reached after {travel_s:.3} s"
+    );
+
+    // Contact: DESIRED_FORCE on the probe axis with the envelope's limits, then the force is held.
+    let pressed = at(520.0, 10.0, 285.0);
+    arm.command(&command(pressed, Some(5.0), 20.0)).unwrap();
+    wait_until_at(&mut arm, &pressed, Duration::from_secs(10));
+    let held = wait_for(
+        "the wrench to show the contact force",
+        Duration::from_secs(5),
+        || {
+            let s = arm.latest_state().ok().flatten()?;
+            (s.value.wrench.force_n.z == 5.0).then_some(s)
+        },
+    );
+    assert_eq!(held.value.mode, marus_drivers::ControlMode::DesiredForce);
+    let contact = standin.dump();
+    let modes = events(&contact, "control_mode");
+    assert_eq!(modes.len(), 2);
+    let force_mode = modes[1];
+    assert_eq!(force_mode["control_mode"], 3);
+    assert_eq!(force_mode["desired_force"]["cartesian_dof"], 3);
+    assert_eq!(force_mode["desired_force"]["desired_force"], 5.0);
+    assert_eq!(force_mode["desired_force"]["desired_stiffness"], 500.0);
+    let l = &force_mode["limits"];
+    let close = |got: Vec<f64>, want: [f64; 6]| {
+        for (g, w) in got.iter().zip(want) {
+            assert!((g - w).abs() <= 1e-6 * w.abs().max(1.0), "{got:?} vs {want:?}");
+        }
+    };
+    let (r15, r10) = (15f64.to_radians(), 10f64.to_radians());
+    close(
+        floats(&l["max_path_deviation"]),
+        [20.0, 20.0, 50.0, r15, r15, r15],
+    );
+    close(floats(&l["max_control_force"]), [15.0, 15.0, 15.0, 5.0, 5.0, 5.0]);
+    assert_eq!(l["max_control_force_stop"], true);
+    close(
+        floats(&l["max_cartesian_velocity"]),
+        [40.0, 40.0, 40.0, r10, r10, r10],
+    );
+    // The mode switch came before the setpoints toward the pressed pose.
+    let switch_t = force_mode["t"].as_f64().unwrap();
+    let pressing: Vec<_> = events(&contact, "pose")
+        .into_iter()
+        .filter(|p| floats(&p["position"])[2] < 0.29 - 1e-9)
+        .collect();
+    assert!(!pressing.is_empty() && pressing.iter().all(|p| p["t"].as_f64().unwrap() > switch_t));
+
+    // Outside the envelope: refused, nothing published.
+    let published_before = events(&contact, "pose").len();
+    let refusals = [
+        (command(at(900.0, 0.0, 300.0), None, 10.0), "workspace"),
+        (command(at(520.0, 10.0, 285.0), None, 100.0), "speed"),
+        (command(at(520.0, 10.0, 285.0), Some(20.0), 10.0), "force"),
+        (command(at(f64::NAN, 10.0, 285.0), None, 10.0), "non-finite"),
+    ];
+    for (bad, why) in &refusals {
+        match arm.command(bad) {
+            Err(DeviceError::Refused { violation, .. }) => match (*why, violation) {
+                ("workspace", SafetyViolation::Workspace { .. })
+                | ("speed", SafetyViolation::Speed { .. })
+                | ("force", SafetyViolation::Force { .. })
+                | ("non-finite", SafetyViolation::NonFinite) => {}
+                (why, other) => panic!("{why} refused as {other:?}"),
+            },
+            other => panic!("{why} command not refused: {other:?}"),
+        }
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let after = standin.dump();
+    assert_eq!(
+        events(&after, "pose").len(),
+        published_before,
+        "a refused command published a setpoint"
+    );
+    assert_eq!(
+        events(&after, "control_mode").len(),
+        2,
+        "a refused command switched the mode"
+    );
+
+    // stop() releases the force: back to POSITION_CONTROL.
+    arm.stop().unwrap();
+    let stopped = standin.dump();
+    let modes = events(&stopped, "control_mode");
+    assert_eq!(modes.last().unwrap()["control_mode"], 0);
+    assert!(arm.latest_state().unwrap().unwrap().value.halted);
+    assert!(
+        arm.rejected_messages().is_empty(),
+        "{:?}",
+        arm.rejected_messages()
+    );
+}
+
+#[test]
+fn stale_state_trips_the_watchdog_within_the_stated_time() {
+    let master = RosMaster::start();
+    let (mut standin, mut arm) = start(&master);
+    let far = at(500.0, 0.0, 250.0);
+    // Pressing with 3 N, moving slowly (50 mm at 10 mm/s): the stream is busy when the state stops.
+    arm.command(&command(far, Some(3.0), 10.0)).unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    standin.send("stop_state");
+    let detected_wall_s = wait_for("the watchdog", Duration::from_secs(5), || {
+        match arm.latest_state() {
+            Err(DeviceError::Timeout { waited_s, .. }) => Some((wall_s(), waited_s)),
+            _ => None,
+        }
+    });
+    std::thread::sleep(Duration::from_millis(400));
+    let dump = standin.dump();
+    let last_state_sent = dump["last_state_sent"].as_f64().unwrap();
+    let latency_s = detected_wall_s.0 - last_state_sent;
+    let limit_s = limits().max_state_age_s;
+    let stated_s = limit_s + 1.0 / SETPOINT_RATE_HZ;
+    // The bound of the module doc, plus 50 ms for transport and scheduling on a loaded 2-core machine.
+    assert!(
+        latency_s >= limit_s && latency_s <= stated_s + 0.05,
+        "detected {latency_s:.3} s after the last state (limit {limit_s} s, stated {stated_s:.3} s)"
+    );
+    assert!(detected_wall_s.1 > limit_s);
+    // The stream stopped: the last setpoint was re-sent once as the hold, nothing after it.
+    let poses = events(&dump, "pose");
+    let after_halt: Vec<_> = poses
+        .iter()
+        .filter(|p| p["t"].as_f64().unwrap() > detected_wall_s.0 + 0.05)
+        .collect();
+    assert!(
+        after_halt.is_empty(),
+        "{} setpoints after the halt",
+        after_halt.len()
+    );
+    let n = poses.len();
+    assert!(n >= 2);
+    assert_eq!(
+        floats(&poses[n - 1]["position"]),
+        floats(&poses[n - 2]["position"]),
+        "the hold re-sends the setpoint"
+    );
+    let z_mm = floats(&poses[n - 1]["position"])[2] * 1000.0;
+    assert!(
+        z_mm > 250.0 + 1.0,
+        "halted short of the target, at z = {z_mm:.2} mm"
+    );
+    // ...and the force was released.
+    let modes = events(&dump, "control_mode");
+    let release = modes.last().unwrap();
+    assert_eq!(release["control_mode"], 0);
+    assert!(release["t"].as_f64().unwrap() > last_state_sent);
+
+    // While the state is stale, commands are refused and nothing is published.
+    match arm.command(&command(far, Some(3.0), 10.0)) {
+        Err(DeviceError::Refused {
+            violation: SafetyViolation::StaleState { .. },
+            ..
+        }) => {}
+        other => panic!("a command on stale state: {other:?}"),
+    }
+    // State back: the next command reports the stop once, the one after resumes.
+    standin.send("resume_state");
+    wait_for("fresh state", Duration::from_secs(5), || {
+        arm.latest_state().ok().flatten()
+    });
+    match arm.command(&command(far, None, 10.0)) {
+        Err(DeviceError::SafetyStop { reason, .. }) => assert!(reason.contains("old"), "{reason}"),
+        other => panic!("the stop was not reported: {other:?}"),
+    }
+    let published = events(&standin.dump(), "pose").len();
+    assert_eq!(published, n);
+    arm.command(&command(far, None, 10.0)).unwrap();
+    wait_for("the stream to resume", Duration::from_secs(5), || {
+        (events(&standin.dump(), "pose").len() > n).then_some(())
+    });
+    assert!(!arm.latest_state().unwrap().unwrap().value.halted);
+}
+
+#[test]
+fn a_measured_overload_halts_and_is_reported() {
+    let master = RosMaster::start();
+    let (mut standin, mut arm) = start(&master);
+    arm.command(&command(at(500.0, 0.0, 280.0), Some(4.0), 10.0))
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    standin.send("force 40");
+    let halted = wait_for("the overload halt", Duration::from_secs(5), || {
+        let s = arm.latest_state().ok().flatten()?;
+        s.value.halted.then_some(s)
+    });
+    assert!(halted.value.wrench.force_n.norm() > limits().max_force_n);
+    match arm.command(&command(at(500.0, 0.0, 300.0), None, 10.0)) {
+        Err(DeviceError::SafetyStop { reason, .. }) => assert!(reason.contains("40.0 N"), "{reason}"),
+        other => panic!("the overload was not reported: {other:?}"),
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let dump = standin.dump();
+    assert_eq!(
+        events(&dump, "control_mode").last().unwrap()["control_mode"],
+        0,
+        "force released"
+    );
+    // Retract in position control once the overload is gone.
+    standin.send("clear_force");
+    std::thread::sleep(Duration::from_millis(100));
+    let retract = at(500.0, 0.0, 300.0);
+    arm.command(&command(retract, None, 40.0)).unwrap();
+    wait_until_at(&mut arm, &retract, Duration::from_secs(10));
+}
