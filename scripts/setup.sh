@@ -9,6 +9,7 @@ APT_PACKAGES=(
   libopenigtlink-dev                                    # OpenIGTLink reference library (protocol peer tests)
   ros-core python3-rospy python3-rosmaster              # a real ROS 1 master + client (iiwa/Kinect peer tests)
   python3-geometry-msgs python3-sensor-msgs python3-std-msgs python3-genpy
+  python3-tf2-msgs libssl-dev                          # Kinect peer test (/tf_static); roslibrust's TLS (openssl-sys)
   libopencv-dev                                         # the `opencv` feature (chessboard / ArUco detection)
   python3 python3-pip python3-venv
 )
