@@ -179,6 +179,10 @@ fn poses_limits_and_force_mode_reach_the_robot_as_iiwa_stack_expects() {
             );
         }
     }
+    eprintln!(
+        "measured: {} setpoints, largest step {largest_step_mm:.4} mm (cap 0.8), reached after {travel_s:.3} s",
+        poses.len()
+    );
     assert!(
         largest_step_mm <= 0.8 + 1e-9,
         "largest setpoint step {largest_step_mm} mm"
@@ -311,6 +315,9 @@ fn stale_state_trips_the_watchdog_within_the_stated_time() {
     let latency_s = detected_wall_s.0 - last_state_sent;
     let limit_s = limits().max_state_age_s;
     let stated_s = limit_s + 1.0 / SETPOINT_RATE_HZ;
+    eprintln!(
+        "measured: watchdog latency {latency_s:.3} s after the last state (stated bound {stated_s:.3} s)"
+    );
     // The bound of the module doc, plus 50 ms for transport and scheduling on a loaded 2-core machine.
     assert!(
         latency_s >= limit_s && latency_s <= stated_s + 0.05,

@@ -274,6 +274,10 @@ fn ir_of_the_depth_camera_is_reprojected_into_colour() {
     assert!(errors.len() > 50_000, "{} comparable pixels", errors.len());
     errors.sort_by(f64::total_cmp);
     let (median, p95) = (errors[errors.len() / 2], errors[errors.len() * 95 / 100]);
+    eprintln!(
+        "measured: registered IR vs reference over {} px: median {median:.5}, p95 {p95:.5}",
+        errors.len()
+    );
     assert!(
         median < 0.01 && p95 < 0.05,
         "relative IR difference: median {median:.4}, 95th percentile {p95:.4}"
@@ -297,6 +301,7 @@ fn ir_of_the_depth_camera_is_reprojected_into_colour() {
             .unwrap();
         let pixel_error = (nearest.pixel_point() - e.pixel_point()).norm();
         let centre_error_mm = (nearest.centre() - e.centre()).norm();
+        eprintln!("measured: marker off by {pixel_error:.3} px, {centre_error_mm:.3} mm");
         assert!(pixel_error < 0.7, "marker centroid off by {pixel_error:.3} px");
         assert!(
             centre_error_mm < 1.5,
