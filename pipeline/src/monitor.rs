@@ -31,9 +31,17 @@
 //!   means are the averaged positions used for the registration (30 frames: noise down by 5.5x).
 //!   An object creeping slower than 3 mm/s counts as still: each 5 mm of creep is then one stop and
 //!   re-registration.
-//! - **Lost**: a marker not seen for 0.5 s. While markers are lost nothing can be checked, so the
-//!   controller must stop; when all are back, the object may have moved meanwhile: the monitor
-//!   waits for stillness and re-registers as after a motion.
+//! - **Watched markers**: the paper watches the two end markers; we watch every marker seen (a motion
+//!   that turns the object about the line moves the side markers most), so a motion is seen by
+//!   whichever markers are in view ([`MonitorParams::watch_all_markers`]).
+//! - **Lost**: fewer than [`MonitorParams::min_visible_markers`] (4, the fewest a cross-checked
+//!   re-registration needs) seen within 0.5 s. One marker hidden by the probe or the arm (which happens
+//!   near the line's ends, where the end markers are) leaves four that still detect a motion and
+//!   re-register it, so the sweep goes on; with fewer, nothing can be checked and the controller must
+//!   stop. Once enough are back the object may have moved meanwhile: the monitor waits for stillness
+//!   and re-registers as after a motion. The reference needs every marker (the paper: visibility is
+//!   guaranteed at initialisation); a re-registration uses the markers still in both windows, and the
+//!   hidden markers' new reference positions are predicted by the registration.
 //! - **Settle timeout**: no still window within 30 s of the detection ends the sweep.
 
 use std::collections::VecDeque;
@@ -75,8 +83,12 @@ pub struct MonitorParams {
     /// How long the still test must keep passing before the window is used, s: the first window
     /// that passes can still hold the slow tail of the motion.
     pub settle_s: f64,
-    /// A marker unseen for longer than this is lost, s.
+    /// A marker unseen for longer than this is out of view, s.
     pub lost_timeout_s: f64,
+    /// With a reference, fewer markers in view than this is "lost" (stop); at least 4.
+    pub min_visible_markers: usize,
+    /// Watch every marker in view for motion (`true`), or only the end markers (the paper).
+    pub watch_all_markers: bool,
     /// Longest wait for stillness after a motion, s.
     pub settle_timeout_s: f64,
     /// Noise of one observation (the averaging is accounted for by the monitor).
@@ -101,6 +113,8 @@ impl MonitorParams {
             still_radius_mm: 6.0,
             settle_s: 0.5,
             lost_timeout_s: 0.5,
+            min_visible_markers: 4,
+            watch_all_markers: true,
             settle_timeout_s: 30.0,
             noise: MarkerNoise::default(),
             registration: RegistrationParams::default(),
@@ -142,8 +156,12 @@ pub struct Reregistration {
     pub registration: Registration,
     /// Reference positions used (before), in `marker_ids` order, mm.
     pub before_mm: Vec<Point3<f64>>,
-    /// Averaged positions after the motion, mm.
+    /// Averaged positions after the motion, mm (only the markers in `used_markers`).
     pub after_mm: Vec<Point3<f64>>,
+    /// Indices (in `marker_ids` order) of the markers the registration used: those in view in the
+    /// still window. `before_mm` holds the same subset; the registration's `excluded_markers` are
+    /// already mapped to `marker_ids` indices.
+    pub used_markers: Vec<usize>,
     /// When the motion began (use it for the breakpoint), s.
     pub onset_s: f64,
     /// When the object was found still (end of the still window), s.
@@ -287,23 +305,28 @@ impl Monitor {
             return event;
         }
         match self.state.clone() {
-            MonitorState::Referencing => match self.still_window(time_s, f64::NEG_INFINITY) {
-                Some((means, frames)) => {
-                    self.reference = Some(means);
-                    self.reference_frames = frames;
-                    self.state = MonitorState::Tracking;
-                    MonitorEvent::ReferenceSet { time_s }
+            MonitorState::Referencing => {
+                match self.still_window(time_s, f64::NEG_INFINITY, self.history.len()) {
+                    Some((means, frames)) => {
+                        self.reference = Some(means.into_iter().flatten().collect());
+                        self.reference_frames = frames;
+                        self.state = MonitorState::Tracking;
+                        MonitorEvent::ReferenceSet { time_s }
+                    }
+                    None => MonitorEvent::Nothing,
                 }
-                None => MonitorEvent::Nothing,
-            },
+            }
             MonitorState::Tracking => self.check_motion(time_s),
             MonitorState::WaitingForStill {
                 onset_s,
                 detected_s,
                 still_since_s,
-            } => match (self.still_window(time_s, onset_s), still_since_s) {
+            } => match (
+                self.still_window(time_s, onset_s, self.params.min_visible_markers.max(4)),
+                still_since_s,
+            ) {
                 (Some((after, frames)), Some(since)) if time_s - since >= self.params.settle_s => {
-                    self.reregister(after, frames, onset_s, time_s)
+                    self.reregister(&after, frames, onset_s, time_s)
                 }
                 (still, since) => {
                     let still_since_s = if still.is_some() {
@@ -365,7 +388,25 @@ impl Monitor {
                 (time_s - last > timeout).then_some((id, last))
             })
             .collect();
-        if missing.is_empty() {
+        let in_view = self.params.marker_ids.len() - missing.len();
+        let lost = match self.reference {
+            // Without a reference every marker is needed (the reference takes them all).
+            None => !missing.is_empty(),
+            Some(_) => {
+                let end_marker_missing = !self.params.watch_all_markers
+                    && missing
+                        .iter()
+                        .any(|(id, _)| self.params.end_marker_ids.contains(id));
+                in_view
+                    < self
+                        .params
+                        .min_visible_markers
+                        .max(4)
+                        .min(self.params.marker_ids.len())
+                    || end_marker_missing
+            }
+        };
+        if !lost {
             return None;
         }
         let since_s = missing.iter().map(|m| m.1).fold(f64::INFINITY, f64::min);
@@ -437,9 +478,16 @@ impl Monitor {
         history.front().map_or(0.0, |h| h.0)
     }
 
-    /// The window means of every marker if all are still over the window ending at `time_s` (and
-    /// starting after `not_before_s`), with the smallest observation count.
-    fn still_window(&self, time_s: f64, not_before_s: f64) -> Option<(Vec<Point3<f64>>, usize)> {
+    /// The window means of the markers in view if they are all still over the window ending at
+    /// `time_s` (and starting after `not_before_s`) and at least `needed` of them are, with the
+    /// smallest observation count. A marker without enough observations in the window (out of view)
+    /// has no mean; one in view that moves makes the window not still.
+    fn still_window(
+        &self,
+        time_s: f64,
+        not_before_s: f64,
+        needed: usize,
+    ) -> Option<(Vec<Option<Point3<f64>>>, usize)> {
         let window = self.params.still_window_s;
         let start = (time_s - window).max(not_before_s);
         if time_s - start < 0.8 * window {
@@ -450,12 +498,11 @@ impl Monitor {
         for history in &self.history {
             let samples: Vec<(f64, Point3<f64>)> =
                 history.iter().copied().filter(|(t, _)| *t > start).collect();
-            if samples.len() < self.params.min_still_frames.max(2) {
-                return None;
-            }
-            let (first, last) = (samples[0].0, samples[samples.len() - 1].0);
-            if last - first < 0.8 * window {
-                return None;
+            let spans_window =
+                samples.len() >= 2 && samples[samples.len() - 1].0 - samples[0].0 >= 0.8 * window;
+            if samples.len() < self.params.min_still_frames.max(2) || !spans_window {
+                means.push(None);
+                continue;
             }
             let n = samples.len() as f64;
             let mean_t = samples.iter().map(|s| s.0).sum::<f64>() / n;
@@ -475,25 +522,31 @@ impl Monitor {
             {
                 return None;
             }
-            means.push(Point3::from(mean_p));
+            means.push(Some(Point3::from(mean_p)));
             min_frames = min_frames.min(samples.len());
         }
-        Some((means, min_frames))
+        (means.iter().flatten().count() >= needed.min(self.history.len())).then_some((means, min_frames))
     }
 
     fn reregister(
         &mut self,
-        after: Vec<Point3<f64>>,
+        after: &[Option<Point3<f64>>],
         frames: usize,
         onset_s: f64,
         time_s: f64,
     ) -> MonitorEvent {
-        let Some(before) = self.reference.clone() else {
-            self.reference = Some(after);
-            self.reference_frames = frames;
-            self.state = MonitorState::Tracking;
-            return MonitorEvent::ReferenceSet { time_s };
+        let Some(reference) = self.reference.clone() else {
+            if after.iter().all(Option::is_some) {
+                self.reference = Some(after.iter().flatten().copied().collect());
+                self.reference_frames = frames;
+                self.state = MonitorState::Tracking;
+                return MonitorEvent::ReferenceSet { time_s };
+            }
+            return MonitorEvent::Nothing;
         };
+        let used: Vec<usize> = (0..after.len()).filter(|&k| after[k].is_some()).collect();
+        let before: Vec<Point3<f64>> = used.iter().map(|&k| reference[k]).collect();
+        let after_used: Vec<Point3<f64>> = used.iter().filter_map(|&k| after[k]).collect();
         let mut params = self.params.registration.clone();
         params.noise_before = MarkerNoise {
             frames_averaged: self.reference_frames,
@@ -503,18 +556,28 @@ impl Monitor {
             frames_averaged: frames,
             ..self.params.noise
         };
-        let Ok(registration) = register_markers(&before, &after, self.path_mm.as_deref(), &params) else {
+        let Ok(mut registration) = register_markers(&before, &after_used, self.path_mm.as_deref(), &params)
+        else {
             self.state = MonitorState::Aborted;
             return MonitorEvent::Aborted(AbortReason::RegistrationFailed);
         };
+        for index in &mut registration.excluded_markers {
+            *index = used[*index];
+        }
         if registration.decision == Decision::Resume {
-            self.current_from_initial = registration.after_from_before * self.current_from_initial;
+            let motion = registration.after_from_before;
+            self.current_from_initial = motion * self.current_from_initial;
             if let Some(path) = &mut self.path_mm {
                 for p in path.iter_mut() {
-                    *p = registration.after_from_before * *p;
+                    *p = motion * *p;
                 }
             }
-            self.reference = Some(after.clone());
+            // Markers in view take their measured position (a slipped one stays where it now is on
+            // the skin); hidden ones are predicted by the registration.
+            let new_reference = (0..reference.len())
+                .map(|k| after[k].unwrap_or_else(|| motion * reference[k]))
+                .collect();
+            self.reference = Some(new_reference);
             self.reference_frames = frames;
             self.state = MonitorState::Tracking;
         } else {
@@ -523,7 +586,8 @@ impl Monitor {
         MonitorEvent::Reregistered(Box::new(Reregistration {
             registration,
             before_mm: before,
-            after_mm: after,
+            after_mm: after_used,
+            used_markers: used,
             onset_s,
             still_s: time_s,
             current_from_initial: self.current_from_initial,

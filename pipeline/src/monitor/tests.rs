@@ -21,8 +21,8 @@ struct Scene {
     slips: Vec<(usize, Vector3<f64>)>,
     /// After the start: a back-and-forth translation along the object x, amplitude and period.
     oscillation: Option<(f64, f64)>,
-    /// Marker index hidden during `[from, to)`.
-    hidden: Option<(usize, f64, f64)>,
+    /// Marker indices hidden during `[from, to)`.
+    hidden: Vec<(usize, f64, f64)>,
     noise: MarkerNoise,
 }
 
@@ -35,7 +35,7 @@ impl Scene {
             camera_from_object,
             motion: (start_s, duration_s, motion_object),
             slips: Vec::new(),
-            hidden: None,
+            hidden: Vec::new(),
             oscillation: None,
             noise: MarkerNoise::default(),
         }
@@ -78,7 +78,8 @@ impl Scene {
             .filter(|&k| {
                 !self
                     .hidden
-                    .is_some_and(|(h, from, to)| h == k && t >= from && t < to)
+                    .iter()
+                    .any(|&(h, from, to)| h == k && t >= from && t < to)
             })
             .map(|k| MarkerSample {
                 id: 10 + k as u32,
@@ -162,11 +163,11 @@ fn motion_is_detected_and_the_object_re_registered() {
                 _ => None,
             })
             .expect("motion detected");
-        // When an end marker truly crossed 5 mm.
+        // When a marker truly crossed 5 mm (every marker is watched).
         let crossing = (0..300)
             .map(|i| 3.0 + f64::from(i) * 0.002)
-            .find(|&t| (0..2).any(|k| (scene.marker_camera(k, t) - scene.marker_camera(k, 0.0)).norm() > 5.0))
-            .expect("the motion moves an end marker 5 mm");
+            .find(|&t| (0..5).any(|k| (scene.marker_camera(k, t) - scene.marker_camera(k, 0.0)).norm() > 5.0))
+            .expect("the motion moves a marker 5 mm");
         latencies.push(detected_s - crossing);
         onset_errors.push(onset_s - 3.0);
         let (still_s, r) = reregistration(&events).expect("re-registered");
@@ -235,21 +236,23 @@ fn noise_alone_raises_no_stop() {
 }
 
 #[test]
-fn lost_marker_stops_and_re_registers_when_back() {
+fn too_few_markers_in_view_stop_and_re_register_when_back() {
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let mut scene = Scene::new(&mut rng, Isometry3::identity(), 1e9, 1.0);
-    scene.hidden = Some((3, 3.0, 4.0));
+    // Two of five hidden leaves three: too few to re-register with a cross-check.
+    scene.hidden = vec![(3, 3.0, 4.0), (4, 3.2, 4.0)];
     let mut m = monitor();
     let events = scene.run(&mut rng, &mut m, 7.0);
     let lost = events
         .iter()
         .find(|(_, e)| matches!(e, MonitorEvent::MarkersLost { .. }))
         .expect("lost");
-    assert!(lost.0 > 3.45 && lost.0 < 3.6, "{}", lost.0);
+    // Lost once the second marker has been out of view for 0.5 s.
+    assert!(lost.0 > 3.65 && lost.0 < 3.8, "{}", lost.0);
     let MonitorEvent::MarkersLost { ids, .. } = &lost.1 else {
         unreachable!()
     };
-    assert_eq!(ids, &vec![13]);
+    assert_eq!(ids, &vec![13, 14]);
     assert!(
         events
             .iter()
@@ -269,6 +272,44 @@ fn lost_marker_stops_and_re_registers_when_back() {
         "{error} vs {}",
         r.registration.expected_path_error_mm
     );
+}
+
+#[test]
+fn one_hidden_marker_neither_stops_nor_spoils_the_re_registration() {
+    let mut rng = ChaCha8Rng::seed_from_u64(23);
+    let motion_object = motion(&mut rng, 80.0, 15.0);
+    let mut scene = Scene::new(&mut rng, motion_object, 3.0, 2.0);
+    // An end marker hidden (by the arm, say) from before the motion to the end.
+    scene.hidden = vec![(0, 2.0, 1e9)];
+    let mut m = monitor();
+    m.set_path(scene.path_camera());
+    let events = scene.run(&mut rng, &mut m, 8.0);
+    assert!(
+        !events
+            .iter()
+            .any(|(_, e)| matches!(e, MonitorEvent::MarkersLost { .. })),
+        "{events:?}"
+    );
+    assert!(
+        events
+            .iter()
+            .any(|(t, e)| matches!(e, MonitorEvent::MotionDetected { .. }) && *t > 3.0 && *t < 4.5),
+        "{events:?}"
+    );
+    let (_, r) = reregistration(&events).expect("re-registered with four markers");
+    assert_eq!(r.used_markers, vec![1, 2, 3, 4]);
+    assert_eq!(r.registration.decision, Decision::Resume);
+    let error = path_error(
+        &r.registration.after_from_before,
+        &scene.true_after_from_before(),
+        &scene.path_camera(),
+    );
+    assert!(error < 1.5, "path error {error} mm");
+    // The hidden marker's reference was carried along by the registration, closely enough that it
+    // raises no false stop (5 mm) when it comes back into view.
+    let predicted = m.reference().expect("reference")[0];
+    let truth = scene.marker_camera(0, 8.0);
+    assert!((predicted - truth).norm() < 5.0, "{}", (predicted - truth).norm());
 }
 
 #[test]
