@@ -1,5 +1,5 @@
 //! Build script of marus-drivers: with the `ros` feature, generates the Rust types of the ROS 1 messages
-//! and services in `msg/` (std_msgs, geometry_msgs, sensor_msgs, tf2_msgs, iiwa_msgs) with roslibrust's
+//! and services in `msg/` (`std_msgs`, `geometry_msgs`, `sensor_msgs`, `tf2_msgs`, `iiwa_msgs`) with roslibrust's
 //! code generator, into `$OUT_DIR/ros_msgs.rs` (included by `src/ros/msgs.rs`). Without the feature it
 //! does nothing.
 

@@ -137,7 +137,7 @@ pub enum ControlMode {
     /// Stiff Cartesian position control.
     #[default]
     Position,
-    /// Compliant along the probe axis, holding a contact force (iiwa DESIRED_FORCE).
+    /// Compliant along the probe axis, holding a contact force (iiwa `DESIRED_FORCE`).
     DesiredForce,
 }
 

@@ -1,6 +1,6 @@
 //! marus-drivers: the devices of the system behind role traits ([`device`]): robot arm, ultrasound source,
 //! RGB-D camera, marker source. Implementations: the digital twin (`sim`), OpenIGTLink (`igtl`), ROS 1
-//! (`ros`: iiwa_stack, Azure Kinect) and replay of recordings. Drivers know the traits, never the controller.
+//! (`ros`: `iiwa_stack`, Azure Kinect) and replay of recordings. Drivers know the traits, never the controller.
 
 pub mod device;
 pub mod igtl;

@@ -1,5 +1,5 @@
 //! The `SYSTEM.toml` sections of the ROS devices: topic and service names, master URI, the robot-side
-//! limits sent to iiwa_stack. Defaults are those of the real drivers (iiwa_stack's `ROSSmartServo` with
+//! limits sent to `iiwa_stack`. Defaults are those of the real drivers (`iiwa_stack`'s `ROSSmartServo` with
 //! robot name `iiwa`, the Azure Kinect ROS driver's `driver.launch`), so a section may name only what
 //! differs. Unknown keys are errors (a misspelt limit must not silently fall back to a default).
 
@@ -87,14 +87,14 @@ pub(crate) fn resolve_name(namespace: &str, name: &str) -> String {
 #[serde(rename_all = "snake_case")]
 pub enum TimeSource {
     /// The header stamp (acquisition time), mapped to the system clock; needs the device's clock to be
-    /// synchronised with this host's (iiwa_stack's `ntp` option; the Kinect driver does it itself).
+    /// synchronised with this host's (`iiwa_stack`'s `ntp` option; the Kinect driver does it itself).
     #[default]
     Header,
     /// The time the message arrived here (when the device's clock cannot be trusted).
     Receipt,
 }
 
-/// The probe axis in iiwa_stack's endpoint (tool) frame, pointing into the tissue.
+/// The probe axis in `iiwa_stack`'s endpoint (tool) frame, pointing into the tissue.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum ProbeAxis {
@@ -118,7 +118,7 @@ impl ProbeAxis {
     }
 }
 
-/// The DESIRED_FORCE mode iiwa_stack is switched to while the probe holds a contact force, and its
+/// The `DESIRED_FORCE` mode `iiwa_stack` is switched to while the probe holds a contact force, and its
 /// `CartesianControlModeLimits`. The Cartesian velocity limit and the xyz control-force limit are not
 /// here: they are the safety envelope's speed and force caps, so the robot enforces the same numbers.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -126,7 +126,7 @@ impl ProbeAxis {
 pub struct DesiredForceConfig {
     /// The force-controlled axis.
     pub probe_axis: ProbeAxis,
-    /// Stiffness along the probe axis, N/m (iiwa_stack's `desired_stiffness`).
+    /// Stiffness along the probe axis, N/m (`iiwa_stack`'s `desired_stiffness`).
     pub stiffness_n_per_m: f64,
     /// Largest deviation from the commanded path before the robot stops, x/y/z in mm.
     pub max_path_deviation_mm: [f64; 3],
@@ -174,7 +174,7 @@ impl DesiredForceConfig {
     }
 }
 
-/// The KUKA LBR iiwa behind iiwa_stack's `ROSSmartServo` application (`[robot.ros_iiwa]`).
+/// The KUKA LBR iiwa behind `iiwa_stack`'s `ROSSmartServo` application (`[robot.ros_iiwa]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RosIiwaConfig {
@@ -182,9 +182,9 @@ pub struct RosIiwaConfig {
     pub master_uri: String,
     /// This node's name.
     pub node_name: String,
-    /// iiwa_stack's robot name: the namespace of its topics and services.
+    /// `iiwa_stack`'s robot name: the namespace of its topics and services.
     pub namespace: String,
-    /// Pose setpoints (`geometry_msgs/PoseStamped`, metres); `command/CartesianPoseLin` for SmartServoLIN.
+    /// Pose setpoints (`geometry_msgs/PoseStamped`, metres); `command/CartesianPoseLin` for `SmartServoLIN`.
     pub command_topic: String,
     /// Measured endpoint pose (`iiwa_msgs/CartesianPose`).
     pub state_pose_topic: String,
@@ -192,10 +192,10 @@ pub struct RosIiwaConfig {
     pub state_wrench_topic: String,
     /// `iiwa_msgs/ConfigureControlMode`.
     pub control_mode_service: String,
-    /// `iiwa_msgs/SetSmartServoJointSpeedLimits` (the Java side's name; iiwa_ros's C++ helper calls it
+    /// `iiwa_msgs/SetSmartServoJointSpeedLimits` (the Java side's name; `iiwa_ros`'s C++ helper calls it
     /// `setSmartServoJointSpeedLimits`, which the robot does not serve).
     pub joint_speed_limits_service: String,
-    /// `iiwa_msgs/SetSmartServoLinSpeedLimits` (likewise `setSmartServoLinSpeedLimits` in iiwa_ros).
+    /// `iiwa_msgs/SetSmartServoLinSpeedLimits` (likewise `setSmartServoLinSpeedLimits` in `iiwa_ros`).
     pub lin_speed_limits_service: String,
     /// `header.frame_id` of the setpoints (the robot base frame's TF name).
     pub base_frame_id: String,
@@ -204,12 +204,12 @@ pub struct RosIiwaConfig {
     /// Highest probe rotation speed of the setpoint stream, deg/s (the translation cap is the safety
     /// envelope's `max_speed_mm_s`).
     pub max_rotation_speed_deg_s: f64,
-    /// SmartServo relative joint velocity sent before the first motion (iiwa_stack's default is 0.5;
+    /// SmartServo relative joint velocity sent before the first motion (`iiwa_stack`'s default is 0.5;
     /// SmartServo has no Cartesian limit, so this bounds the joint speeds), 0 < v <= 1.
     pub joint_relative_velocity: f64,
     /// SmartServo relative joint acceleration, 0 < a <= 1.
     pub joint_relative_acceleration: f64,
-    /// DESIRED_FORCE parameters.
+    /// `DESIRED_FORCE` parameters.
     pub force_mode: DesiredForceConfig,
     /// Which time states are stamped with.
     pub time_source: TimeSource,
@@ -413,7 +413,7 @@ impl RosKinectConfig {
         }
         if let Some(t) = &self.depth_from_rgb {
             let norm = t.rotation_xyzw.iter().map(|v| v * v).sum::<f64>().sqrt();
-            if !t.translation_mm.iter().all(|v| v.is_finite()) || !(norm.is_finite() && norm > 1e-6) {
+            if !t.translation_mm.iter().all(|v| v.is_finite()) || !norm.is_finite() || norm <= 1e-6 {
                 return Err(invalid(
                     "depth_from_rgb",
                     "needs a finite translation_mm and a non-zero rotation_xyzw",
@@ -442,6 +442,7 @@ impl RosKinectConfig {
 }
 
 #[cfg(test)]
+#[allow(clippy::float_cmp)] // values pass through unchanged: exact equality is the claim
 mod tests {
     use super::*;
 

@@ -1,4 +1,4 @@
-//! The KUKA LBR iiwa through iiwa_stack (`ROSSmartServo` on the robot controller), as a [`RobotArm`].
+//! The KUKA LBR iiwa through `iiwa_stack` (`ROSSmartServo` on the robot controller), as a [`RobotArm`].
 //!
 //! ```text
 //!   marus (mm)                                     iiwa_stack (metres)
@@ -14,14 +14,14 @@
 //! Safety, on this side of the wire (the controller checks the same envelope; the robot gets its own
 //! limits too):
 //! - before the first motion, `connect` lowers SmartServo's speed limits (`setSmartServoLimits`: relative
-//!   joint velocity/acceleration; `setSmartServoLinLimits`: the envelope's speed in m/s; iiwa_stack
-//!   starts at 1 m/s) and switches to POSITION_CONTROL; a failing call fails `connect`;
+//!   joint velocity/acceleration; `setSmartServoLinLimits`: the envelope's speed in m/s; `iiwa_stack`
+//!   starts at 1 m/s) and switches to `POSITION_CONTROL`; a failing call fails `connect`;
 //! - a command outside the envelope (force, speed, workspace, NaN) is refused, nothing is published;
 //! - the robot never gets a far target: a setpoint stream at `setpoint_rate_hz` walks toward the target
 //!   at most `min(command speed, envelope speed)` and `max_rotation_speed_deg_s` ([`step_toward`]);
 //! - a watchdog on every tick of that stream: no pose or wrench for longer than `max_state_age_s`, or a
 //!   measured force over `max_force_n`, halts the stream (the last setpoint is re-sent: the robot holds
-//!   within one step), switches to POSITION_CONTROL, and is reported: `latest_state` answers
+//!   within one step), switches to `POSITION_CONTROL`, and is reported: `latest_state` answers
 //!   [`DeviceError::Timeout`] while the state is stale, the next `command` is refused while the state is
 //!   stale and otherwise answers [`DeviceError::SafetyStop`] once; the command after that resumes.
 //!   Detection time is at most `max_state_age_s + 1 / setpoint_rate_hz`.
@@ -58,7 +58,7 @@ struct Received<T> {
 struct IiwaShared {
     pose: Option<Received<Isometry3<f64>>>,
     wrench: Option<Received<Wrench>>,
-    /// The contact force iiwa_stack is holding (`None` = position control).
+    /// The contact force `iiwa_stack` is holding (`None` = position control).
     active_force_n: Option<f64>,
     /// The last published setpoint, mm.
     setpoint: Option<Isometry3<f64>>,
@@ -156,7 +156,7 @@ fn cartesian_quantity(xyz: [f64; 3], abc: [f64; 3]) -> iiwa_msgs::CartesianQuant
     }
 }
 
-/// The ConfigureControlMode request that holds `force_n` along the probe axis, with the limits of
+/// The `ConfigureControlMode` request that holds `force_n` along the probe axis, with the limits of
 /// `config.force_mode` and the envelope's speed (mm/s, rad/s) and force caps.
 pub fn desired_force_request(
     force_n: f64,
@@ -185,7 +185,7 @@ pub fn desired_force_request(
     }
 }
 
-/// The ConfigureControlMode request back to stiff position control.
+/// The `ConfigureControlMode` request back to stiff position control.
 pub fn position_control_request() -> iiwa_msgs::ConfigureControlModeRequest {
     iiwa_msgs::ConfigureControlModeRequest {
         control_mode: iiwa_msgs::ControlMode::POSITION_CONTROL,
@@ -207,9 +207,9 @@ fn wrench_from_ros(w: &geometry_msgs::Wrench) -> Option<Wrench> {
 }
 
 impl RosIiwa {
-    /// Connects to iiwa_stack: registers with the master, subscribes to the state, advertises the
+    /// Connects to `iiwa_stack`: registers with the master, subscribes to the state, advertises the
     /// setpoint topic, waits for the first pose and wrench and for the robot to subscribe, lowers
-    /// SmartServo's speed limits and selects POSITION_CONTROL. Fails on anything missing.
+    /// SmartServo's speed limits and selects `POSITION_CONTROL`. Fails on anything missing.
     pub fn connect(
         config: RosIiwaConfig,
         limits: SafetyLimits,
@@ -406,7 +406,7 @@ impl RosIiwa {
         Ok(())
     }
 
-    /// Switches iiwa_stack to DESIRED_FORCE with `force_n`, or to POSITION_CONTROL for `None`.
+    /// Switches `iiwa_stack` to `DESIRED_FORCE` with `force_n`, or to `POSITION_CONTROL` for `None`.
     fn configure_mode(&self, force_n: Option<f64>) -> Result<(), DeviceError> {
         let request = match force_n {
             Some(f) => desired_force_request(f, &self.config, &self.limits),
@@ -509,7 +509,10 @@ impl RosIiwa {
                         match answer {
                             Ok(a) if a.success => s.active_force_n = None,
                             Ok(a) => {
-                                s.note_rejected(format!("POSITION_CONTROL after a halt refused: {}", a.error))
+                                s.note_rejected(format!(
+                                    "POSITION_CONTROL after a halt refused: {}",
+                                    a.error
+                                ));
                             }
                             Err(e) => s.note_rejected(format!("POSITION_CONTROL after a halt failed: {e}")),
                         }
@@ -664,6 +667,7 @@ impl Drop for RosIiwa {
 }
 
 #[cfg(test)]
+#[allow(clippy::float_cmp)] // values pass through unchanged: exact equality is the claim
 mod tests {
     use super::*;
     use nalgebra::Point3;

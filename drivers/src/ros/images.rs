@@ -150,7 +150,7 @@ pub fn decode_depth_mm(image: &sensor_msgs::Image) -> Result<DepthImage, ImageDe
                     };
                     let mm = f64::from(metres) * 1000.0;
                     // NaN, non-positive and out-of-range depths are "no reading", as in 16UC1.
-                    if mm.is_finite() && mm >= 0.5 && mm < 65_535.5 {
+                    if (0.5..65_535.5).contains(&mm) {
                         mm.round() as u16
                     } else {
                         0
@@ -211,7 +211,7 @@ pub fn intrinsics_from_camera_info(
         )));
     }
     let k = &info.K;
-    if k[1] != 0.0 || k[3] != 0.0 || k[6] != 0.0 || k[7] != 0.0 || k[8] != 1.0 {
+    if [k[1], k[3], k[6], k[7], k[8] - 1.0].iter().any(|v| v.abs() > 1e-9) {
         return Err(ImageDecodeError::BadCameraInfo(format!(
             "K is not [fx 0 cx; 0 fy cy; 0 0 1]: {k:?}"
         )));
@@ -233,6 +233,7 @@ pub fn intrinsics_from_camera_info(
 }
 
 #[cfg(test)]
+#[allow(clippy::float_cmp)] // values pass through unchanged: exact equality is the claim
 mod tests {
     use super::*;
 

@@ -1,4 +1,4 @@
-//! ROS 1 drivers: the KUKA LBR iiwa through iiwa_stack ([`RosIiwa`], a [`crate::RobotArm`]) and the
+//! ROS 1 drivers: the KUKA LBR iiwa through `iiwa_stack` ([`RosIiwa`], a [`crate::RobotArm`]) and the
 //! Azure Kinect through its ROS driver ([`RosKinect`], a [`crate::RgbdCamera`]).
 //!
 //! The configuration types ([`RosIiwaConfig`], [`RosKinectConfig`]) are always built, so `SYSTEM.toml`
@@ -13,7 +13,7 @@
 //!   camera           = rgb_camera_link (colour optical frame); IR is re-projected into it from depth_camera_link
 //! ```
 //!
-//! Time: a header stamp is the device's acquisition time on the host's wall clock (iiwa_stack with NTP,
+//! Time: a header stamp is the device's acquisition time on the host's wall clock (`iiwa_stack` with NTP,
 //! the Kinect driver maps its hardware clock to the host's realtime clock). It becomes system-clock time as
 //! `now_s - (wall_now - stamp)` at receipt ([`StampMapper`]): the message's age on the wall clock, taken
 //! off the system clock. A stamp that is unset, in the future or implausibly old (clocks not synchronised)

@@ -122,6 +122,7 @@ impl<C, D, I> FramePairer<C, D, I> {
 }
 
 #[cfg(test)]
+#[allow(clippy::float_cmp)] // values pass through unchanged: exact equality is the claim
 mod tests {
     use super::*;
 

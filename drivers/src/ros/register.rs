@@ -205,6 +205,7 @@ impl IrRegistrar {
 }
 
 #[cfg(test)]
+#[allow(clippy::float_cmp)] // values pass through unchanged: exact equality is the claim
 mod tests {
     use super::*;
     use image::Luma;

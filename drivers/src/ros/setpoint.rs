@@ -37,6 +37,7 @@ pub fn step_toward(
 }
 
 #[cfg(test)]
+#[allow(clippy::float_cmp)] // values pass through unchanged: exact equality is the claim
 mod tests {
     use super::*;
     use nalgebra::{UnitQuaternion, Vector3};

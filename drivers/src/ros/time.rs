@@ -87,6 +87,7 @@ pub fn to_ros_time(unix_s: f64) -> (i32, i32) {
 }
 
 #[cfg(test)]
+#[allow(clippy::float_cmp)] // values pass through unchanged: exact equality is the claim
 mod tests {
     use super::*;
 
@@ -116,9 +117,9 @@ mod tests {
 
     #[test]
     fn ros_time_round_trips_to_the_nanosecond() {
-        let (s, ns) = to_ros_time(1_700_000_123.456_789_012);
+        let (s, ns) = to_ros_time(1_700_000_123.456_789);
         assert_eq!(s, 1_700_000_123);
-        assert!((ns - 456_789_012).abs() <= 300, "{ns}"); // f64 resolution at 1.7e9 s is ~240 ns
+        assert!((ns - 456_789_000).abs() <= 300, "{ns}"); // f64 resolution at 1.7e9 s is ~240 ns
         assert_eq!(ros_time_ns(s, ns), i64::from(s) * 1_000_000_000 + i64::from(ns));
         assert!((ros_time_s(s, ns) - 1_700_000_123.456_789).abs() < 1e-6);
         assert_eq!(to_ros_time(-1.0), (0, 0));
