@@ -42,6 +42,14 @@ pub enum DetectError {
         /// Why.
         reason: String,
     },
+    /// An image file could not be read.
+    #[error("cannot read the image {path}: {message}")]
+    Image {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What went wrong.
+        message: String,
+    },
     /// solvePnP did not converge.
     #[error("the pose could not be estimated from {points} points")]
     PoseFailed {
@@ -88,6 +96,15 @@ impl ChessboardPattern {
         }
         Ok(())
     }
+}
+
+/// Reads an image file (PNG, 8 or 16 bit, grey or colour) as 8-bit grey.
+pub fn load_gray(path: &std::path::Path) -> Result<GrayImage, DetectError> {
+    let image = image::open(path).map_err(|e| DetectError::Image {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    Ok(image.to_luma8())
 }
 
 fn to_mat(image: &GrayImage) -> Result<Mat, DetectError> {
@@ -350,6 +367,8 @@ pub fn aruco_pose(
         calib3d::SOLVEPNP_IPPE_SQUARE,
     )
 }
+
+pub mod synthetic;
 
 #[cfg(test)]
 mod tests;

@@ -1,7 +1,8 @@
-//! Chessboard and `ArUco` images rendered here with a known pose (pinhole, 4 x 4 supersampling):
+//! Chessboard and `ArUco` images rendered with a known pose ([`super::synthetic`]):
 //! detected corners against their true projections (px), recovered poses (mm, degrees), the
 //! distortion order given to `OpenCV`, and the `ArUco` route end to end.
 
+use super::synthetic::{aruco_texture, chessboard_texture, render_plane};
 use super::*;
 use crate::calibration::ArucoCalibration;
 use nalgebra::Vector2;
@@ -21,54 +22,6 @@ fn intrinsics() -> CameraIntrinsics {
 
 fn project(k: &CameraIntrinsics, p: &Point3<f64>) -> Point2<f64> {
     Point2::new(k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy)
-}
-
-/// Renders a plane textured by `texture(x_mm, y_mm)` (grey level) at `camera_from_plane`; pixels
-/// whose ray misses the plane get `background`.
-fn render(
-    k: &CameraIntrinsics,
-    camera_from_plane: &Isometry3<f64>,
-    background: f64,
-    texture: impl Fn(f64, f64) -> f64,
-) -> GrayImage {
-    let plane_from_camera = camera_from_plane.inverse();
-    let origin = plane_from_camera.translation.vector;
-    let samples = 4;
-    GrayImage::from_fn(k.width, k.height, |u, v| {
-        let mut sum = 0.0;
-        for i in 0..samples {
-            for j in 0..samples {
-                let su = f64::from(u) + (f64::from(i) + 0.5) / f64::from(samples) - 0.5;
-                let sv = f64::from(v) + (f64::from(j) + 0.5) / f64::from(samples) - 0.5;
-                let ray =
-                    plane_from_camera.rotation * Vector3::new((su - k.cx) / k.fx, (sv - k.cy) / k.fy, 1.0);
-                let t = -origin.z / ray.z;
-                sum += if t > 0.0 {
-                    let p = origin + ray * t;
-                    texture(p.x, p.y)
-                } else {
-                    background
-                };
-            }
-        }
-        image::Luma([(sum / f64::from(samples * samples)).round().clamp(0.0, 255.0) as u8])
-    })
-}
-
-fn chessboard_texture(pattern: ChessboardPattern) -> impl Fn(f64, f64) -> f64 {
-    move |x, y| {
-        let s = pattern.square_mm;
-        let (cols, rows) = (f64::from(pattern.columns), f64::from(pattern.rows));
-        // (columns + 1) x (rows + 1) squares, then a white margin of one square.
-        if x < -2.0 * s || y < -2.0 * s || x > (cols + 1.0) * s || y > (rows + 1.0) * s {
-            return 128.0;
-        }
-        if x < -s || y < -s || x > cols * s || y > rows * s {
-            return 220.0;
-        }
-        let parity = ((x / s).floor() + (y / s).floor()).rem_euclid(2.0);
-        if parity < 0.5 { 30.0 } else { 220.0 }
-    }
 }
 
 fn pose(x: f64, y: f64, z: f64, rx_deg: f64, ry_deg: f64, rz_deg: f64) -> Isometry3<f64> {
@@ -97,7 +50,7 @@ fn chessboard_corners_and_pose_are_recovered() {
         pose(-90.0, -60.0, 650.0, 20.0, -10.0, 5.0),
         pose(-120.0, -40.0, 800.0, -25.0, 15.0, -8.0),
     ] {
-        let image = render(&k, &truth, 128.0, chessboard_texture(pattern));
+        let image = render_plane(&k, &truth, 128.0, chessboard_texture(pattern));
         let corners = detect_chessboard(&image, &pattern).expect("chessboard found");
         let expected: Vec<Point2<f64>> = pattern
             .corners_board_mm()
@@ -174,27 +127,6 @@ fn distortion_coefficients_reach_opencv_in_order() {
     assert!(mm < 0.05 && deg < 0.01, "{mm} {deg}");
 }
 
-fn aruco_texture(cells: usize, bits: Vec<u8>, side_mm: f64) -> impl Fn(f64, f64) -> f64 {
-    move |x, y| {
-        let h = side_mm / 2.0;
-        let quiet = side_mm / cells as f64;
-        if x.abs() > h + 2.0 * quiet || y.abs() > h + 2.0 * quiet {
-            return 128.0;
-        }
-        if x.abs() >= h || y.abs() >= h {
-            return 230.0;
-        }
-        // Marker frame: y up, rows of the printed marker go down.
-        let col = (((x + h) / side_mm) * cells as f64).floor() as usize;
-        let row = (((h - y) / side_mm) * cells as f64).floor() as usize;
-        if bits[row.min(cells - 1) * cells + col.min(cells - 1)] > 127 {
-            230.0
-        } else {
-            25.0
-        }
-    }
-}
-
 #[test]
 fn aruco_marker_is_detected_and_the_camera_tracked() {
     let k = intrinsics();
@@ -208,7 +140,7 @@ fn aruco_marker_is_detected_and_the_camera_tracked() {
     let mut route: Option<ArucoCalibration> = None;
     for (i, base_from_camera) in [base_from_camera_0, base_from_camera_1].iter().enumerate() {
         let camera_from_aruco = base_from_camera.inverse() * base_from_aruco;
-        let image = render(
+        let image = render_plane(
             &k,
             &camera_from_aruco,
             128.0,
