@@ -1,4 +1,5 @@
-//! Digital-twin costs: one B-mode frame, one camera render, one second of world stepping.
+//! Digital-twin costs: one B-mode frame, one camera render, one second of world time (stepping alone,
+//! and with the 50 B-mode frames of a probe in contact).
 #![allow(missing_docs)]
 
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -34,15 +35,37 @@ fn camera(c: &mut Criterion) {
             camera.poll().expect("sim camera polls").expect("a new tick")
         });
     });
+    group.finish();
+}
+
+fn world(c: &mut Criterion) {
+    let mut group = c.benchmark_group("sim");
+    group.sample_size(10);
+    // The probe 2 mm into the gel over the vessel, held in position control: every frame has signal.
+    let scenario = Scenario::default();
+    let mut options = SimOptions::default();
+    let in_gel = scenario.base_from_object_initial()
+        * Isometry3::from_parts(Translation3::new(-40.0, 3.0, -2.0), probe_pointing_down());
+    options.robot.home = Some(in_gel);
+    let devices = SimDevices::new(scenario, options).expect("the default scenario is valid");
     let mut ultrasound = devices.ultrasound.clone();
-    group.bench_function("world_1s_with_50_bmode_frames", |b| {
+    let clock = devices.clock.clone();
+    group.bench_function("world_1s_in_contact_50_bmode_frames", |b| {
         b.iter(|| {
             clock.advance(1.0);
             ultrasound.poll().expect("sim ultrasound polls").len()
         });
     });
+    let idle =
+        SimDevices::new(Scenario::default(), SimOptions::default()).expect("the default scenario is valid");
+    group.bench_function("world_1s_stepping_only", |b| {
+        b.iter(|| {
+            idle.clock.advance(1.0);
+            idle.handle.time_s()
+        });
+    });
     group.finish();
 }
 
-criterion_group!(benches, bmode, camera);
+criterion_group!(benches, bmode, camera, world);
 criterion_main!(benches);

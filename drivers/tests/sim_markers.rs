@@ -134,3 +134,69 @@ fn ir_detection_finds_the_markers_in_the_rendered_frame() {
         );
     }
 }
+
+/// Slides the probe along the drawn line at 20 mm/s under 5 N and returns, per marker, the object x
+/// of the probe whenever that marker was hidden, and the most markers hidden at once.
+fn hidden_along_the_line(scenario: Scenario) -> (Vec<Vec<f64>>, usize) {
+    use marus_drivers::RobotArm;
+    let base_from_object = scenario.base_from_object_initial();
+    let phantom = scenario.phantom_shape();
+    let line: Vec<Point3<f64>> = scenario
+        .line_points_xy()
+        .iter()
+        .map(|xy| base_from_object * phantom.top_point(*xy))
+        .collect();
+    let mut devices = sim_support::twin_with_home(scenario, down_at(line[0] + Vector3::new(0.0, 0.0, 10.0)));
+    sim_support::run_command(&mut devices, down_at(line[0]), Some(5.0), 30.0, 1.0);
+    let mut hidden = vec![Vec::new(); 5];
+    let mut most = 0;
+    for w in line.windows(2) {
+        let target = sim_support::command(down_at(w[1]), Some(5.0), 20.0);
+        devices.robot.command(&target).unwrap();
+        let steps = ((w[1] - w[0]).norm() / 20.0 / 0.05).ceil() as usize + 4;
+        for _ in 0..steps {
+            devices.clock.advance(0.05);
+            let x = (base_from_object.inverse() * devices.handle.base_from_probe() * Point3::origin()).x;
+            let visible = devices.handle.markers_visible_now();
+            most = most.max(visible.iter().filter(|v| !**v).count());
+            for (i, v) in visible.iter().enumerate() {
+                if !v {
+                    hidden[i].push(x);
+                }
+            }
+        }
+    }
+    (hidden, most)
+}
+
+#[test]
+fn during_the_demo_sweep_at_most_one_marker_is_hidden_at_a_time() {
+    let span = |xs: &[f64]| {
+        let lo = xs.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        (lo, hi)
+    };
+    let (hidden, most) = hidden_along_the_line(Scenario::builtin_demo());
+    for (i, xs) in hidden.iter().enumerate() {
+        if !xs.is_empty() {
+            let (lo, hi) = span(xs);
+            eprintln!("demo: marker {i} hidden with the probe at x in [{lo:.0}, {hi:.0}] mm");
+        }
+    }
+    assert_eq!(most, 1);
+    // Only the end markers hide, each behind the probe and holder near its own end of the line.
+    assert!(hidden[2].is_empty() && hidden[3].is_empty() && hidden[4].is_empty());
+    let (start_lo, start_hi) = span(&hidden[0]);
+    let (end_lo, end_hi) = span(&hidden[1]);
+    assert!(
+        start_lo < -130.0 && start_hi < -80.0,
+        "[{start_lo:.0}, {start_hi:.0}]"
+    );
+    assert!(end_lo > 80.0 && end_hi > 130.0, "[{end_lo:.0}, {end_hi:.0}]");
+    // The issue's example places two extra markers within the arm's shadow: there, two markers are
+    // hidden at once for part of the sweep (the monitor's 4-of-5 rule then stops it).
+    let (hidden, most) = hidden_along_the_line(Scenario::default());
+    let counts: Vec<usize> = hidden.iter().map(Vec::len).collect();
+    eprintln!("issue example: at most {most} hidden at once; hidden samples per marker {counts:?}");
+    assert_eq!(most, 2);
+}

@@ -28,11 +28,10 @@ impl SimClock {
         Self { world }
     }
 
-    /// Steps the world by `dt_s` (rounded down to whole 1/600 s steps from the current time).
+    /// Lets `dt_s` pass: the world steps in whole 1/600 s steps up to the requested time, which
+    /// accumulates, so a loop of short advances keeps pace with the clock it asks for.
     pub fn advance(&self, dt_s: f64) {
-        let mut world = lock(&self.world);
-        let target = world.time_s() + dt_s;
-        world.advance_to(target);
+        lock(&self.world).advance(dt_s);
     }
 
     /// Steps the world until `t_s`.

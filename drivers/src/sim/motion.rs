@@ -95,6 +95,7 @@ mod tests {
     use super::*;
 
     #[test]
+    #[allow(clippy::float_cmp)] // the ends are exact by construction
     fn profile_is_smooth_and_ends_exactly() {
         assert_eq!(smooth_profile(0.0), 0.0);
         assert_eq!(smooth_profile(1.0), 1.0);

@@ -195,14 +195,15 @@ fn lattice_hash(ix: i64, iy: i64, iz: i64, seed: u64) -> u64 {
     h
 }
 
-/// Two independent standard normal values at a lattice point (Box-Muller on the hash's two halves).
+/// Two independent, nearly standard normal values at a lattice point: each is the sum of four bytes of
+/// the hash (Irwin-Hall, variance 4 (256² - 1) / 12), centred and scaled. Far cheaper than Box-Muller
+/// (no logarithm or sine per corner) and indistinguishable in the speckle's envelope statistics.
 fn lattice_gaussians(ix: i64, iy: i64, iz: i64, seed: u64) -> (f64, f64) {
+    const MEAN: f64 = 4.0 * 127.5;
+    const INV_SD: f64 = 1.0 / 147.800_541_27;
     let h = lattice_hash(ix, iy, iz, seed);
-    let u1 = ((h >> 32) as f64 + 0.5) / 4_294_967_296.0;
-    let u2 = ((h & 0xFFFF_FFFF) as f64 + 0.5) / 4_294_967_296.0;
-    let radius = (-2.0 * u1.ln()).sqrt();
-    let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
-    (radius * c, radius * s)
+    let byte_sum = |v: u64| ((v & 0xFF) + ((v >> 8) & 0xFF) + ((v >> 16) & 0xFF) + ((v >> 24) & 0xFF)) as f64;
+    ((byte_sum(h) - MEAN) * INV_SD, (byte_sum(h >> 32) - MEAN) * INV_SD)
 }
 
 fn smoothstep(t: f64) -> f64 {

@@ -458,8 +458,10 @@ impl Scenario {
     }
 
     /// The built-in demo (`marus demo`): the default phantom with a curved top and one large motion
-    /// (a 60 mm sideways shift with a 15 degree turn, at 45 % of the path). Its extra markers sit on
-    /// the side away from the arm, so they stay visible during the sweep.
+    /// (a 60 mm sideways shift with a 15 degree turn, at 45 % of the path). Its three extra markers sit
+    /// near the -y edge, away from the arm (which leaves the probe towards +y) and out of the holder's
+    /// shadow, so during a sweep along the line at most one marker is hidden at a time (an end marker,
+    /// within about 55 mm of its end of the line; `tests/sim_markers.rs` measures this).
     pub fn builtin_demo() -> Self {
         Self {
             phantom: PhantomSpec {
@@ -472,9 +474,9 @@ impl Scenario {
                 points_xy_mm: vec![
                     [-155.0, -5.0],
                     [155.0, 4.0],
-                    [-80.0, -38.0],
-                    [10.0, -42.0],
-                    [95.0, -36.0],
+                    [-80.0, -47.0],
+                    [10.0, -48.0],
+                    [95.0, -47.0],
                 ],
             },
             motions: vec![MotionSpec {

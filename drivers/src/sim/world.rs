@@ -91,6 +91,7 @@ pub struct SimWorld {
     intrinsics: CameraIntrinsics,
     bmode: BmodeGeometry,
     step: u64,
+    requested_s: f64,
     pub(crate) robot: RobotModel,
     timeline: MotionTimeline,
     reported_progress: f64,
@@ -144,6 +145,7 @@ impl SimWorld {
             options,
             phantom,
             step: 0,
+            requested_s: 0.0,
             robot,
             timeline,
             reported_progress: 0.0,
@@ -164,7 +166,14 @@ impl SimWorld {
         world
     }
 
-    /// Current time, s.
+    /// Advances the requested time by `dt_s` and steps to it.
+    pub fn advance(&mut self, dt_s: f64) {
+        if dt_s.is_finite() && dt_s > 0.0 {
+            self.advance_to(self.requested_s + dt_s);
+        }
+    }
+
+    /// Current time, s: the time of the last step (at most one step behind the requested time).
     pub fn time_s(&self) -> f64 {
         self.step as f64 / f64::from(STEP_RATE_HZ)
     }
@@ -184,10 +193,15 @@ impl SimWorld {
         &self.phantom
     }
 
-    /// Steps until `t_s` (no-op for a past time).
+    /// Steps until the last step not after `t_s` (no-op for a past time). The requested time is
+    /// remembered, so many small advances add up even when each is shorter than a step.
     pub fn advance_to(&mut self, t_s: f64) {
-        // The step whose time is the last one not after t_s (a hair of tolerance for t_s = n / 600).
-        let target = (t_s * f64::from(STEP_RATE_HZ) + 1e-6).floor();
+        if !t_s.is_finite() {
+            return;
+        }
+        self.requested_s = self.requested_s.max(t_s);
+        // A hair of tolerance so that t_s = n / 600 lands on step n.
+        let target = (self.requested_s * f64::from(STEP_RATE_HZ) + 1e-6).floor();
         if !target.is_finite() || target <= self.step as f64 {
             return;
         }
