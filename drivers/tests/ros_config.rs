@@ -15,7 +15,7 @@ struct Devices {
     ros_kinect: RosKinectConfig,
 }
 
-/// The paper's setup: iiwa_stack on the robot's ROS master, the Azure Kinect driver on the camera PC.
+/// The paper's setup: `iiwa_stack` on the robot's ROS master, the Azure Kinect driver on the camera PC.
 const PAPER_SETUP: &str = r#"
 [ros_iiwa]
 master_uri = "http://robot-pc:11311"

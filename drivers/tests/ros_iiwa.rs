@@ -1,9 +1,9 @@
 //! The iiwa driver against a real ROS 1 master and a rospy robot (`tests/ros/iiwa_standin.py`) speaking
-//! iiwa_stack's topics, services and message definitions. Each test starts its own `roscore` on a free
+//! `iiwa_stack`'s topics, services and message definitions. Each test starts its own `roscore` on a free
 //! port and tears everything down on exit, pass or fail.
 
 #![cfg(feature = "ros")]
-#![allow(clippy::unwrap_used, clippy::too_many_lines)]
+#![allow(clippy::unwrap_used, clippy::too_many_lines, clippy::float_cmp)]
 
 #[path = "ros/harness.rs"]
 mod harness;

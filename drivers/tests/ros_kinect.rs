@@ -33,8 +33,8 @@ fn colour_camera() -> CameraIntrinsics {
         height: 360,
         fx: full.fx / 2.0,
         fy: full.fy / 2.0,
-        cx: (full.cx + 0.5) / 2.0 - 0.5,
-        cy: (full.cy + 0.5) / 2.0 - 0.5,
+        cx: f64::midpoint(full.cx, 0.5) - 0.5,
+        cy: f64::midpoint(full.cy, 0.5) - 0.5,
         ..full
     }
 }
@@ -146,11 +146,7 @@ fn frames_arrive_pixel_exact_with_intrinsics_and_pairing_by_stamp() {
     assert_eq!(got.value.depth, frames[0].depth, "depth mm pixel-exact");
     assert_eq!(got.value.ir, frames[0].ir, "IR pixel-exact");
     let age_s = clock.now_s() - got.time_s;
-    assert!(
-        (0.0..1.0).contains(&age_s),
-        "frame time {:.3} s before now",
-        age_s
-    );
+    assert!((0.0..1.0).contains(&age_s), "frame time {age_s:.3} s before now");
 
     // Depth 25 ms after colour: not the same capture, never paired.
     standin.send("publish 1 25");

@@ -1,6 +1,6 @@
 //! The ROS message types generated from `drivers/msg` have the MD5 sums of the real robot's and camera's
-//! messages, so a real iiwa_stack / Azure Kinect driver accepts our connections. The expected sums were
-//! computed with genmsg from iiwa_stack's own `iiwa_msgs` (IFL-CAMP/iiwa_stack, master) and from ROS's
+//! messages, so a real `iiwa_stack` / Azure Kinect driver accepts our connections. The expected sums were
+//! computed with genmsg from `iiwa_stack`'s own `iiwa_msgs` (IFL-CAMP/`iiwa_stack`, master) and from ROS's
 //! `std_msgs`, `geometry_msgs`, `sensor_msgs`, `tf2_msgs` (Debian's python3-*-msgs); the peer tests
 //! check the same against live rospy nodes.
 

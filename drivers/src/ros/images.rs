@@ -211,7 +211,10 @@ pub fn intrinsics_from_camera_info(
         )));
     }
     let k = &info.K;
-    if [k[1], k[3], k[6], k[7], k[8] - 1.0].iter().any(|v| v.abs() > 1e-9) {
+    if [k[1], k[3], k[6], k[7], k[8] - 1.0]
+        .iter()
+        .any(|v| v.abs() > 1e-9)
+    {
         return Err(ImageDecodeError::BadCameraInfo(format!(
             "K is not [fx 0 cx; 0 fy cy; 0 0 1]: {k:?}"
         )));
