@@ -54,10 +54,12 @@ pub use world::{STEP_RATE_HZ, SharedWorld, SimWorld, Snapshot};
 /// How the marker source measures.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum MarkerMode {
-    /// True centres plus the scenario's `marker_sd` noise, hidden markers left out (fast; 30 Hz).
+    /// True centres plus the scenario's `marker_sd` noise (`across` on the camera's x and y, `along`
+    /// on its optical axis z; independent Gaussian draws), hidden markers left out (fast; 30 Hz).
     #[default]
     Truth,
     /// Render the camera's IR and depth and run the pipeline's marker detection (slow; `ir_rate_hz`).
+    /// The noise is then the renderer's (depth noise, holes); sets carry no ids.
     IrDetection,
 }
 

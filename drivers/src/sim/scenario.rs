@@ -24,7 +24,8 @@
 //! Unknown keys are errors that name the key. [`Scenario::validate`] rejects impossible scenes with
 //! the field and the problem: negative or non-finite numbers, a line or markers off the top surface,
 //! vessels outside the block, a camera that does not see the line and markers, motions that carry the
-//! top surface out of the robot's workspace.
+//! top surface (line and markers) out of the robot's workspace (checked at the start and at the end of
+//! every motion).
 
 use std::fmt::Write as _;
 use std::path::Path;
