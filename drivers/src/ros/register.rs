@@ -225,7 +225,7 @@ mod tests {
         );
         let plane_z = 600.0;
         // IR texture: a function of the plane point, rendered into the IR camera by ray casting.
-        let texture = |p: Point3<f64>| (1000.0 + 20.0 * p.x + 7.0 * p.y).clamp(0.0, 65535.0);
+        let texture = |p: Point3<f64>| (20_000.0 + 20.0 * p.x + 7.0 * p.y).clamp(0.0, 65535.0);
         let rgb_from_depth = depth_from_rgb.inverse();
         let ir = IrImage::from_fn(128, 112, |c, r| {
             let ray = ir_camera
