@@ -12,9 +12,6 @@ use marus_engine::compound::{BackendChoice, Method};
 /// Options shared by `sweep` and `demo`.
 #[derive(clap::Args, Debug)]
 pub struct CommonArgs {
-    /// Output folder (volume.mha, volume_uncompensated.mha, recording.igs.mha, report.json, report.html).
-    #[arg(long)]
-    pub output: PathBuf,
     /// Voxel spacing of the volumes, mm.
     #[arg(long, default_value_t = 0.5)]
     pub spacing: f64,
@@ -35,6 +32,9 @@ pub struct SweepArgs {
     /// Scenario file (TOML; see the README for the schema).
     #[arg(long)]
     pub scenario: PathBuf,
+    /// Output folder (volume.mha, volume_uncompensated.mha, recording.igs.mha, report.json, report.html).
+    #[arg(long)]
+    pub output: PathBuf,
     /// Shared options.
     #[command(flatten)]
     pub common: CommonArgs,
@@ -43,6 +43,9 @@ pub struct SweepArgs {
 /// `marus demo --output DIR`
 #[derive(clap::Args, Debug)]
 pub struct DemoArgs {
+    /// Output folder (volume.mha, volume_uncompensated.mha, recording.igs.mha, report.json, report.html).
+    #[arg(long, default_value = "marus-demo")]
+    pub output: PathBuf,
     /// Shared options.
     #[command(flatten)]
     pub common: CommonArgs,
@@ -50,11 +53,11 @@ pub struct DemoArgs {
 
 pub fn run_sweep(args: &SweepArgs) -> anyhow::Result<()> {
     let scenario = Scenario::from_file(&args.scenario)?;
-    run(scenario, &args.common)
+    run(scenario, &args.output, &args.common)
 }
 
 pub fn run_demo(args: &DemoArgs) -> anyhow::Result<()> {
-    run(Scenario::builtin_demo(), &args.common)
+    run(Scenario::builtin_demo(), &args.output, &args.common)
 }
 
 fn twin_options(common: &CommonArgs) -> anyhow::Result<TwinOptions> {
@@ -75,7 +78,7 @@ fn twin_options(common: &CommonArgs) -> anyhow::Result<TwinOptions> {
     })
 }
 
-fn run(scenario: Scenario, common: &CommonArgs) -> anyhow::Result<()> {
+fn run(scenario: Scenario, output: &Path, common: &CommonArgs) -> anyhow::Result<()> {
     let options = twin_options(common)?;
     let bar = if common.quiet {
         ProgressBar::hidden()
@@ -98,9 +101,9 @@ fn run(scenario: Scenario, common: &CommonArgs) -> anyhow::Result<()> {
             ));
         }
     };
-    let (report, files) = run_twin_sweep(scenario, &options, &common.output, &mut progress)?;
+    let (report, files) = run_twin_sweep(scenario, &options, output, &mut progress)?;
     bar.finish_and_clear();
-    print_summary(&report, &files, &common.output);
+    print_summary(&report, &files, output);
     Ok(())
 }
 
@@ -118,6 +121,11 @@ fn print_summary(report: &marus::report::SweepReport, files: &marus::session::tw
         "  {} segment(s), {} frames recorded, {} compounded, {:.1} s",
         report.segments, report.frames, report.frames_compounded, report.duration_s
     );
+    if report.outcome != "done" {
+        for (t, note) in &report.timeline {
+            println!("    {t:8.2} s  {note}");
+        }
+    }
     for (i, m) in report.motions.iter().enumerate() {
         println!(
             "  motion {}: {} detected at {:.2} s, stop latency {}, e_mc {}, path error {}, {}",

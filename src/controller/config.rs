@@ -37,6 +37,8 @@ pub struct ControllerConfig {
     pub camera_timeout_s: f64,
     /// A stale robot state stops the sweep; if it stays stale this long, the sweep is aborted, s.
     pub robot_stale_abort_s: f64,
+    /// Markers lost (or the camera silent) for this long ends the sweep, s.
+    pub blind_abort_s: f64,
     /// Camera frames tried for planning before giving up.
     pub planning_attempts: usize,
     /// Plan/monitor markers within this distance of a marker-source observation are the same marker, mm.
@@ -66,6 +68,7 @@ impl Default for ControllerConfig {
             max_pose_extrapolation_s: 0.02,
             camera_timeout_s: 0.2,
             robot_stale_abort_s: 2.0,
+            blind_abort_s: 60.0,
             planning_attempts: 5,
             marker_association_mm: 15.0,
             safety: SafetyLimits {

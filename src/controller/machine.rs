@@ -218,6 +218,8 @@ pub struct SweepLog {
     pub abort_reason: Option<String>,
     /// Segments used (the last segment id + 1).
     pub segments: u32,
+    /// Notable events (phase changes, monitor verdicts) with their times, for the report and debugging.
+    pub timeline: Vec<(f64, String)>,
     /// Time the sweep started and ended (Done/Aborted), s.
     pub started_s: Option<f64>,
     /// See `started_s`.
@@ -328,7 +330,11 @@ impl SweepController {
             withheld_from_s: None,
             pending: VecDeque::new(),
             probe_from_image: None,
-            tracker: MarkerTracker::new(TrackerParams::default()),
+            // Tracks live for the whole sweep: a marker hidden for a while must come back with its id.
+            tracker: MarkerTracker::new(TrackerParams {
+                max_missed_frames: u32::MAX,
+                ..TrackerParams::default()
+            }),
             planning_failures: 0,
             log: SweepLog {
                 segments: 1,
@@ -405,6 +411,7 @@ impl SweepController {
     pub fn step(&mut self, event: Event, now_s: f64) -> Vec<Command> {
         let mut out = Vec::new();
         self.log.started_s.get_or_insert(now_s);
+        let phase_before = self.phase.clone();
         match event {
             Event::Tick => self.on_tick(now_s, &mut out),
             Event::Robot(state) => self.on_robot(state, now_s, &mut out),
@@ -414,6 +421,11 @@ impl SweepController {
             Event::DeviceFault { message } => self.abort(format!("device fault: {message}"), now_s, &mut out),
         }
         self.release_frames(now_s, &mut out);
+        if self.phase != phase_before {
+            self.log
+                .timeline
+                .push((now_s, format!("phase {:?} -> {:?}", phase_before, self.phase)));
+        }
         out
     }
 
@@ -529,10 +541,15 @@ impl SweepController {
                 })
             })
             .collect();
-        let event = match self.monitor.as_mut() {
-            Some(monitor) => monitor.observe(&samples, now_s),
-            None => return,
+        let Some(monitor) = self.monitor.as_mut() else {
+            return;
         };
+        let state_before = std::mem::discriminant(monitor.state());
+        let event = monitor.observe(&samples, now_s);
+        if std::mem::discriminant(monitor.state()) != state_before {
+            let state = format!("monitor state {:?}", monitor.state());
+            self.log.timeline.push((now_s, state));
+        }
         self.on_monitor_event(event, now_s, out);
     }
 
@@ -555,6 +572,30 @@ impl SweepController {
     }
 
     fn on_monitor_event(&mut self, event: MonitorEvent, now_s: f64, out: &mut Vec<Command>) {
+        let note = match &event {
+            MonitorEvent::Nothing => None,
+            MonitorEvent::ReferenceSet { .. } => Some("monitor: reference set".to_string()),
+            MonitorEvent::MotionDetected {
+                marker_id,
+                displacement_mm,
+                onset_s,
+                ..
+            } => Some(format!(
+                "monitor: marker {marker_id} moved {displacement_mm:.1} mm (onset {onset_s:.2} s)"
+            )),
+            MonitorEvent::MarkersLost { ids, since_s } => {
+                Some(format!("monitor: markers {ids:?} lost since {since_s:.2} s"))
+            }
+            MonitorEvent::MarkersRecovered { .. } => Some("monitor: markers back in view".to_string()),
+            MonitorEvent::Reregistered(r) => Some(format!(
+                "monitor: re-registered on markers {:?}: e_mc {:.2} mm, {:?}",
+                r.used_markers, r.registration.e_mc_mm, r.registration.decision
+            )),
+            MonitorEvent::Aborted(reason) => Some(format!("monitor: aborted ({reason:?})")),
+        };
+        if let Some(note) = note {
+            self.log.timeline.push((now_s, note));
+        }
         match event {
             MonitorEvent::Nothing | MonitorEvent::MarkersRecovered { .. } => {}
             MonitorEvent::ReferenceSet { .. } => {
@@ -699,6 +740,7 @@ impl SweepController {
         if matches!(self.phase, Phase::Done | Phase::Aborted) {
             return;
         }
+        self.log.timeline.push((now_s, format!("abort: {reason}")));
         out.push(Command::StopRobot);
         self.log.abort_reason = Some(reason);
         self.log.ended_s = Some(now_s);

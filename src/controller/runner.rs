@@ -88,6 +88,8 @@ pub enum RunError {
 pub struct RunResult {
     /// The compensated volume (object frame at the start), if any frame was compounded.
     pub volume: Option<Volume>,
+    /// Its accumulation buffer (non-zero where a frame reached the voxel).
+    pub coverage: Option<Vec<u16>>,
     /// Every compounded frame with its segment-local (base) pose, in order.
     pub frames: Vec<TrackedFrame>,
     /// The segment corrections applied (`reference_from_segment`).
@@ -261,13 +263,14 @@ impl<'a> LiveVolume<'a> {
 
     fn finish(mut self, recorded_frames: usize, device_errors: Vec<String>) -> Result<RunResult, RunError> {
         let started = Instant::now();
-        let volume = match self.compounder.as_mut() {
-            Some(compounder) => Some(compounder.snapshot()?),
-            None => None,
+        let (volume, coverage) = match self.compounder.as_mut() {
+            Some(compounder) => (Some(compounder.snapshot()?), Some(compounder.accumulation()?)),
+            None => (None, None),
         };
         self.seconds += started.elapsed().as_secs_f64();
         Ok(RunResult {
             volume,
+            coverage,
             backend: self.compounder.as_ref().map(|c| c.backend_info().clone()),
             frames: self.frames,
             corrections: self.corrections,
@@ -321,12 +324,13 @@ fn planned_geometry(
 }
 
 /// The same frames compounded without motion compensation (what a conventional robotic system would give):
-/// every segment mapped with the first segment's correction, on PLUS's automatic extent.
+/// every segment mapped with the first segment's correction, on PLUS's automatic extent. Returns the
+/// volume and its accumulation buffer.
 pub fn uncompensated_volume(
     result: &RunResult,
     object_from_base: &Isometry3<f64>,
     options: &RunOptions,
-) -> Result<Option<Volume>, CompoundError> {
+) -> Result<Option<(Volume, Vec<u16>)>, CompoundError> {
     if result.frames.is_empty() {
         return Ok(None);
     }
@@ -344,5 +348,5 @@ pub fn uncompensated_volume(
         recompute_spacing_z: false,
     };
     let compounded = compound(&frames, &spec, &options.compound, &options.compounder, |_, _| {})?;
-    Ok(Some(compounded.volume))
+    Ok(Some((compounded.volume, compounded.accumulation)))
 }

@@ -145,14 +145,50 @@ impl Default for VesselSearch {
     }
 }
 
+/// A compounded volume with what was imaged: `coverage[i] > 0` where at least one frame reached voxel `i`
+/// (the compounder's accumulation buffer). Without it, non-zero voxels count as imaged (an anechoic
+/// lumen can be exactly zero, so pass the coverage when there is one).
+#[derive(Debug, Clone, Copy)]
+pub struct Imaged<'a> {
+    /// The voxels.
+    pub volume: &'a Volume,
+    /// Per voxel, non-zero where imaged.
+    pub coverage: Option<&'a [u16]>,
+}
+
+impl Imaged<'_> {
+    /// Trilinear sample at `p`, `None` outside the volume or where the nearest voxel was not imaged.
+    fn sample(&self, p: &Point3<f64>) -> Option<f64> {
+        let value = sample(self.volume, p)?;
+        match self.coverage {
+            Some(coverage) => {
+                let idx = self.volume.geometry.volume_from_reference() * p.to_homogeneous();
+                let [nx, ny, nz] = self.volume.geometry.dims;
+                let (i, j, k) = (idx.x.round() as u32, idx.y.round() as u32, idx.z.round() as u32);
+                let imaged = i < nx
+                    && j < ny
+                    && k < nz
+                    && coverage
+                        .get(self.volume.geometry.index(i, j, k))
+                        .is_some_and(|c| *c > 0);
+                imaged.then_some(value)
+            }
+            None => (value > 0.0).then_some(value),
+        }
+    }
+}
+
 /// Finds the dark lumen in cross-sections perpendicular to the true centre line (reference frame of the
-/// volume) and measures its centroid's distance from the truth. Exactly-zero voxels are "not imaged"
-/// (the compounder leaves them empty), so sections that the sweep did not cover are skipped.
+/// volume) and measures its centroid's distance from the truth. Without `evaluate_at`, sections the
+/// volume did not image are skipped; with it (arc lengths along the centre line, e.g. the sections a
+/// compensated volume imaged), exactly those sections are measured and an unimaged one counts as a
+/// missing lumen — so a volume whose parts landed elsewhere is not excused for it.
 pub fn measure_vessel(
-    volume: &Volume,
+    imaged: &Imaged<'_>,
     centerline: &[Point3<f64>],
     vessel_radius_mm: f64,
     search: &VesselSearch,
+    evaluate_at: Option<&[f64]>,
 ) -> VesselMeasurement {
     let mut sections = Vec::new();
     let mut centroids: Vec<Option<Point3<f64>>> = Vec::new();
@@ -169,19 +205,39 @@ pub fn measure_vessel(
             .try_normalize(1e-9)
             .unwrap_or_else(|| tangent.cross(&Vector3::y()).normalize());
         let v = tangent.cross(&u);
-        let mut s = (s_base / search.step_mm).ceil() * search.step_mm - s_base;
-        while s <= length {
-            let centre = a + tangent * s;
-            if let Some((section, centroid)) =
-                measure_section(volume, &centre, &u, &v, vessel_radius_mm, search)
-            {
-                sections.push(VesselSection {
-                    s_mm: s_base + s,
-                    error_mm: section,
-                });
-                centroids.push(centroid);
+        let local: Vec<f64> = match evaluate_at {
+            Some(arcs) => arcs
+                .iter()
+                .map(|s| s - s_base)
+                .filter(|s| (0.0..length).contains(s))
+                .collect(),
+            None => {
+                let first = (s_base / search.step_mm).ceil() * search.step_mm - s_base;
+                (0..)
+                    .map(|i| first + f64::from(i) * search.step_mm)
+                    .take_while(|s| *s <= length)
+                    .collect()
             }
-            s += search.step_mm;
+        };
+        for s in local {
+            let centre = a + tangent * s;
+            match measure_section(imaged, &centre, &u, &v, vessel_radius_mm, search) {
+                Some((section, centroid)) => {
+                    sections.push(VesselSection {
+                        s_mm: s_base + s,
+                        error_mm: section,
+                    });
+                    centroids.push(centroid);
+                }
+                None if evaluate_at.is_some() => {
+                    sections.push(VesselSection {
+                        s_mm: s_base + s,
+                        error_mm: None,
+                    });
+                    centroids.push(None);
+                }
+                None => {}
+            }
         }
         s_base += length;
     }
@@ -212,7 +268,7 @@ pub fn measure_vessel(
 
 /// One section: `(error, centroid)`, or `None` when the section is not imaged.
 fn measure_section(
-    volume: &Volume,
+    imaged: &Imaged<'_>,
     centre: &Point3<f64>,
     u: &Vector3<f64>,
     v: &Vector3<f64>,
@@ -231,9 +287,7 @@ fn measure_section(
             }
             disc += 1;
             let p = centre + u * a + v * b;
-            if let Some(value) = sample(volume, &p)
-                && value > 0.0
-            {
+            if let Some(value) = imaged.sample(&p) {
                 samples.push((p, value));
             }
         }
@@ -309,11 +363,81 @@ mod tests {
     #[test]
     fn finds_a_tube_where_it_is_and_reports_the_offset_when_moved() {
         let line = [Point3::new(-20.0, 0.0, -20.0), Point3::new(20.0, 0.0, -20.0)];
-        let on = measure_vessel(&tube_volume(0.0), &line, 3.0, &VesselSearch::default());
+        let volume = tube_volume(0.0);
+        let on = measure_vessel(
+            &Imaged {
+                volume: &volume,
+                coverage: None,
+            },
+            &line,
+            3.0,
+            &VesselSearch::default(),
+            None,
+        );
         assert!(on.sections.len() >= 38, "{} sections", on.sections.len());
         assert!(on.mean_error_mm < 0.2, "mean {}", on.mean_error_mm);
         assert!((on.fraction_within_tolerance - 1.0).abs() < 1e-12);
-        let moved = measure_vessel(&tube_volume(4.0), &line, 3.0, &VesselSearch::default());
+        let volume = tube_volume(4.0);
+        let moved = measure_vessel(
+            &Imaged {
+                volume: &volume,
+                coverage: None,
+            },
+            &line,
+            3.0,
+            &VesselSearch::default(),
+            None,
+        );
+        // A lumen of exact zeros is found when the coverage says it was imaged.
+        let mut black = tube_volume(0.0);
+        for v in &mut black.voxels {
+            if *v == 8 {
+                *v = 0;
+            }
+        }
+        let coverage = vec![1u16; black.voxels.len()];
+        let without = measure_vessel(
+            &Imaged {
+                volume: &black,
+                coverage: None,
+            },
+            &line,
+            3.0,
+            &VesselSearch::default(),
+            None,
+        );
+        let with = measure_vessel(
+            &Imaged {
+                volume: &black,
+                coverage: Some(&coverage),
+            },
+            &line,
+            3.0,
+            &VesselSearch::default(),
+            None,
+        );
+        // Sections asked for beyond the volume count as missing.
+        let arcs: Vec<f64> = (0..60).map(f64::from).collect();
+        let forced = measure_vessel(
+            &Imaged {
+                volume: &volume,
+                coverage: None,
+            },
+            &line,
+            3.0,
+            &VesselSearch::default(),
+            Some(&arcs),
+        );
+        assert_eq!(
+            forced.sections.len(),
+            40,
+            "the 40 mm line has sections at 0..39 mm"
+        );
+        assert!(
+            without.fraction_within_tolerance < 0.01,
+            "zeros alone look unimaged"
+        );
+        assert!(with.mean_error_mm < 0.2 && (with.fraction_within_tolerance - 1.0).abs() < 1e-12);
         assert!(
             (moved.mean_error_mm - 4.0).abs() < 0.3,
             "mean {}",

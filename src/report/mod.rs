@@ -24,7 +24,9 @@ use serde::Serialize;
 use crate::controller::SweepController;
 use crate::controller::machine::{HaltCause, Phase, SkipReason};
 use crate::controller::runner::{RunOptions, RunResult};
-use metrics::{MeanSd, VesselMeasurement, VesselSearch, measure_vessel, tangential_distance_to_polyline};
+use metrics::{
+    Imaged, MeanSd, VesselMeasurement, VesselSearch, measure_vessel, tangential_distance_to_polyline,
+};
 
 /// The ground truth of a simulated sweep.
 pub trait Truth {
@@ -165,6 +167,8 @@ pub struct SweepReport {
     pub calibration_rms_mm: Option<f64>,
     /// Device errors met.
     pub device_errors: Vec<String>,
+    /// Phase changes and monitor verdicts, `[time_s, text]`.
+    pub timeline: Vec<(f64, String)>,
 }
 
 fn cause_name(cause: HaltCause) -> &'static str {
@@ -188,7 +192,7 @@ fn skip_name(reason: SkipReason) -> &'static str {
 pub fn build(
     controller: &SweepController,
     result: &RunResult,
-    uncompensated: Option<&Volume>,
+    uncompensated: Option<(&Volume, &[u16])>,
     truth: Option<&dyn Truth>,
     options: &RunOptions,
 ) -> SweepReport {
@@ -285,23 +289,46 @@ pub fn build(
 
     let mut vessel = VesselErrors::default();
     if let Some(truth) = truth {
-        let measure = |volume: &Volume| -> Option<VesselMeasurement> {
+        let measure = |imaged: Imaged<'_>, at: Option<&[f64]>| -> Option<VesselMeasurement> {
             let vessels = truth.vessels_object();
             let (centerline, radius) = vessels.first()?;
             Some(measure_vessel(
-                volume,
+                &imaged,
                 centerline,
                 *radius,
                 &VesselSearch::default(),
+                at,
             ))
         };
-        if let Some(m) = result.volume.as_ref().and_then(measure) {
+        let compensated = result.volume.as_ref().and_then(|volume| {
+            measure(
+                Imaged {
+                    volume,
+                    coverage: result.coverage.as_deref(),
+                },
+                None,
+            )
+        });
+        // The uncompensated volume is measured on the sections the sweep imaged (those of the
+        // compensated volume): where its parts landed elsewhere, the vessel is missing there.
+        let imaged_arcs: Option<Vec<f64>> = compensated
+            .as_ref()
+            .map(|m| m.sections.iter().map(|s| s.s_mm).collect());
+        if let Some(m) = compensated {
             vessel.compensated = Some(m.mean_error_mm);
             vessel.compensated_fraction_within_1_5_mm = Some(m.fraction_within_tolerance);
             vessel.compensated_max_jump_mm = Some(m.max_jump_mm);
             vessel.compensated_sections = m.sections.len();
         }
-        if let Some(m) = uncompensated.and_then(measure) {
+        if let Some(m) = uncompensated.and_then(|(volume, coverage)| {
+            measure(
+                Imaged {
+                    volume,
+                    coverage: Some(coverage),
+                },
+                imaged_arcs.as_deref(),
+            )
+        }) {
             vessel.uncompensated = Some(m.mean_error_mm);
             vessel.uncompensated_fraction_within_1_5_mm = Some(m.fraction_within_tolerance);
             vessel.uncompensated_max_jump_mm = Some(m.max_jump_mm);
@@ -361,6 +388,7 @@ pub fn build(
         plan,
         calibration_rms_mm: None,
         device_errors: result.device_errors.clone(),
+        timeline: log.timeline.clone(),
     }
 }
 

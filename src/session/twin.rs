@@ -281,17 +281,12 @@ pub fn run_twin_sweep(
         })?;
     let uncompensated_path = uncompensated
         .as_ref()
-        .map(|v| write("volume_uncompensated.mha", v))
+        .map(|(v, _)| write("volume_uncompensated.mha", v))
         .transpose()?;
 
     let truth: &dyn Truth = &handle;
-    let mut sweep_report = report::build(
-        &controller,
-        &result,
-        uncompensated.as_ref(),
-        Some(truth),
-        &run_options,
-    );
+    let uncompensated_ref = uncompensated.as_ref().map(|(v, c)| (v, c.as_slice()));
+    let mut sweep_report = report::build(&controller, &result, uncompensated_ref, Some(truth), &run_options);
     sweep_report.calibration_rms_mm = Some(calibration_rms_mm);
     let report_json = output("report.json");
     let report_html = output("report.html");
@@ -304,7 +299,7 @@ pub fn run_twin_sweep(
         &sweep_report,
         &controller,
         result.volume.as_ref(),
-        uncompensated.as_ref(),
+        uncompensated_ref.map(|(v, _)| v),
         Some(truth),
     )
     .map_err(|e| SessionError::Output {

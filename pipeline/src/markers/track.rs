@@ -7,8 +7,11 @@
 //! distances between markers on one rigid body do not change, so the permutation whose distance
 //! matrix agrees with the remembered one is the identity, provided it is unambiguous. When most
 //! markers found no track within the gate, the few gated pairs are coincidences and are dropped, so
-//! all markers are re-identified together. Tracks not seen
-//! for `max_missed_frames` frames are dropped; detections left over start new tracks.
+//! all markers are re-identified together. A marker out of view (hidden by the probe, say) is carried
+//! along with the others: each frame, the rigid motion of the markers that were seen moves the unseen
+//! tracks too, so a marker that comes back after the object moved is found where the object now holds
+//! it and keeps its id. Tracks not seen for `max_missed_frames` frames are dropped; detections left
+//! over start new tracks.
 
 use nalgebra::{Point3, Vector3};
 
@@ -92,6 +95,7 @@ impl MarkerTracker {
 
     /// Feeds the detections of a frame taken at `time_s`; returns the id of each detection.
     pub fn update(&mut self, detections: &[Point3<f64>], time_s: f64) -> Vec<u32> {
+        let previous: Vec<Point3<f64>> = self.tracks.iter().map(|t| t.position_mm).collect();
         let predicted: Vec<Point3<f64>> = self.tracks.iter().map(|t| t.predicted(time_s)).collect();
         let cost: Vec<Vec<f64>> = predicted
             .iter()
@@ -148,6 +152,7 @@ impl MarkerTracker {
                 ids.push(id);
             }
         }
+        self.carry_unseen(&previous, &seen, &jumped);
         for (track, was_seen) in self.tracks.iter_mut().zip(&seen) {
             if !was_seen {
                 track.missed_frames += 1;
@@ -156,6 +161,36 @@ impl MarkerTracker {
         let max_missed = self.params.max_missed_frames;
         self.tracks.retain(|t| t.missed_frames <= max_missed);
         ids
+    }
+
+    /// Moves the unseen tracks with the rigid motion of the tracks seen in this frame (from their
+    /// `previous` positions), when at least three were seen, smoothly (not re-identified after a
+    /// jump), and they agree with one rigid motion within the re-identification tolerance.
+    fn carry_unseen(&mut self, previous: &[Point3<f64>], seen: &[bool], jumped: &[bool]) {
+        let moved: Vec<usize> = (0..previous.len())
+            .filter(|&t| seen[t] && !jumped[t] && self.tracks[t].hits > 1)
+            .collect();
+        if moved.len() < 3 || moved.len() == previous.len() {
+            return;
+        }
+        let from: Vec<Point3<f64>> = moved.iter().map(|&t| previous[t]).collect();
+        let to: Vec<Point3<f64>> = moved.iter().map(|&t| self.tracks[t].position_mm).collect();
+        let motion = crate::calibration::rigid::fit_rigid_unchecked(&from, &to);
+        let worst = from
+            .iter()
+            .zip(&to)
+            .map(|(a, b)| (motion * a - b).norm())
+            .fold(0.0, f64::max);
+        if !worst.is_finite() || worst > self.params.rigid_tolerance_mm {
+            return;
+        }
+        for t in 0..previous.len() {
+            if !seen[t] {
+                let track = &mut self.tracks[t];
+                track.position_mm = motion * previous[t];
+                track.velocity_mm_s = Vector3::zeros();
+            }
+        }
     }
 
     /// Matches unassigned detections to unassigned tracks by the rigid configuration, when at least
@@ -284,6 +319,39 @@ mod tests {
         let ids = tracker.update(&moved, 1.0);
         assert_eq!(ids, vec![3, 0, 4, 1, 2]);
         assert_eq!(tracker.tracks().len(), 5, "no spurious tracks");
+    }
+
+    #[test]
+    fn a_hidden_marker_is_carried_along_and_keeps_its_id() {
+        let params = TrackerParams {
+            max_missed_frames: u32::MAX,
+            ..TrackerParams::default()
+        };
+        let mut tracker = MarkerTracker::new(params);
+        let base = markers();
+        assert_eq!(tracker.update(&base, 0.0), vec![0, 1, 2, 3, 4]);
+        // Marker 1 is hidden while the object translates 80 mm and turns 20 degrees over 3 s.
+        let pose = |u: f64| {
+            Isometry3::from_parts(
+                Translation3::new(80.0 * u, 0.0, 0.0),
+                UnitQuaternion::from_euler_angles(0.0, 0.0, 0.35 * u),
+            )
+        };
+        for frame in 1..=90 {
+            let t = f64::from(frame) / 30.0;
+            let visible: Vec<Point3<f64>> = [0, 2, 3, 4].iter().map(|i| pose(t / 3.0) * base[*i]).collect();
+            assert_eq!(tracker.update(&visible, t), vec![0, 2, 3, 4], "frame {frame}");
+        }
+        let carried = tracker.track(1).expect("kept").position_mm;
+        assert!(
+            (carried - pose(1.0) * base[1]).norm() < 0.5,
+            "carried {}",
+            (carried - pose(1.0) * base[1]).norm()
+        );
+        // It comes back where the object now holds it: same id, no new track.
+        let all: Vec<Point3<f64>> = (0..5).map(|i| pose(1.0) * base[i]).collect();
+        assert_eq!(tracker.update(&all, 3.1), vec![0, 1, 2, 3, 4]);
+        assert_eq!(tracker.tracks().len(), 5);
     }
 
     #[test]
