@@ -28,6 +28,8 @@ enum Command {
     Sweep(cli::sweep::SweepArgs),
     /// Run the built-in demo sweep (one large object motion) on the digital twin.
     Demo(cli::sweep::DemoArgs),
+    /// Compound a live PLUS Server / SUPRA OpenIGTLink stream; optionally serve it to 3D Slicer.
+    Live(cli::live::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -39,5 +41,6 @@ fn main() -> anyhow::Result<()> {
         Command::Calibrate(args) => cli::calibrate::run(&args),
         Command::Sweep(args) => cli::sweep::run_sweep(&args),
         Command::Demo(args) => cli::sweep::run_demo(&args),
+        Command::Live(args) => cli::live::run(&args),
     }
 }

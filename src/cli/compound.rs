@@ -5,7 +5,7 @@
 //! complete the transform chain and its `VolumeReconstruction` parameters apply, each flag overriding
 //! its PLUS counterpart. The output extent is PLUS's automatic one (as PLUS's `VolumeReconstructor`).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, bail};
@@ -14,7 +14,8 @@ use marus_engine::compound::{
     HoleFillingElement, Method, plus_auto_geometry, plus_geometry,
 };
 use marus_engine::io::{
-    ReadLimits, VolumeWriteOptions, frames_from_sequence, read_plus_config, read_sequence, write_volume,
+    PlusConfig, ReadLimits, VolumeWriteOptions, frames_from_sequence, read_plus_config, read_sequence,
+    write_volume,
 };
 
 /// `marus compound --input SEQ [--config PLUS.xml] [--image-to-reference NAME] --output OUT.(mha|nrrd) ...`
@@ -52,32 +53,46 @@ pub struct Args {
 /// Spacing when neither `--spacing` nor a config gives one, mm.
 const DEFAULT_SPACING_MM: f64 = 0.5;
 
-pub fn run(args: &Args) -> anyhow::Result<()> {
-    let backend = BackendChoice::parse(&args.backend)
-        .with_context(|| format!("--backend {:?}: expected auto, gpu or cpu", args.backend))?;
-    let plus = args
-        .config
-        .as_ref()
+/// The compounding parameters and the output-geometry rule of a PLUS config and the flags (each flag
+/// overriding its PLUS counterpart). Shared with `marus live`.
+pub(crate) struct Reconstruction {
+    /// The PLUS config, when given.
+    pub plus: Option<PlusConfig>,
+    /// Compounding parameters.
+    pub config: CompoundConfig,
+    /// The output geometry rule.
+    pub spec: GeometrySpec,
+}
+
+/// Reads `config_path` (if any) and applies the flags; see [`Reconstruction`].
+pub(crate) fn reconstruction(
+    config_path: Option<&Path>,
+    method: Option<&str>,
+    compounding: Option<&str>,
+    fill_holes: bool,
+    spacing: Option<f64>,
+) -> anyhow::Result<Reconstruction> {
+    let plus = config_path
         .map(|p| read_plus_config(p).with_context(|| format!("reading config {}", p.display())))
         .transpose()?;
     let reconstruction = plus.as_ref().and_then(|p| p.reconstruction.as_ref());
-    if let (Some(path), None) = (&args.config, reconstruction) {
+    if let (Some(path), None) = (config_path, reconstruction) {
         bail!("{}: no VolumeReconstruction element", path.display());
     }
 
     let mut config = match reconstruction {
-        Some(r) => CompoundConfig::from_plus(r).with_context(|| format!("config {:?}", args.config))?,
+        Some(r) => CompoundConfig::from_plus(r).with_context(|| format!("config {config_path:?}"))?,
         None => CompoundConfig::default(),
     };
-    if let Some(m) = &args.method {
+    if let Some(m) = method {
         config.method =
             Method::parse(m).with_context(|| format!("--method {m:?}: expected pnn, linear or vnn"))?;
     }
-    if let Some(c) = &args.compounding {
+    if let Some(c) = compounding {
         config.compounding = Compounding::parse(c)
             .with_context(|| format!("--compounding {c:?}: expected mean, max or latest"))?;
     }
-    if args.fill_holes && config.hole_filling.is_empty() {
+    if fill_holes && config.hole_filling.is_empty() {
         // PLUS's documented default element.
         config.hole_filling = vec![HoleFillingElement::Stick {
             length_limit: 9,
@@ -85,15 +100,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         }];
     }
     config.validate()?;
-
-    let started = Instant::now();
-    let sequence = read_sequence(&args.input, &ReadLimits::default())
-        .with_context(|| format!("reading sequence {}", args.input.display()))?;
-    let transform = args.image_to_reference.as_deref().unwrap_or("ImageToReference");
-    let frames = frames_from_sequence(&sequence, plus.as_ref(), transform)
-        .with_context(|| format!("placing the frames of {} with {transform}", args.input.display()))?;
-
-    let spec = match (reconstruction, args.spacing) {
+    let spec = match (reconstruction, spacing) {
         (_, Some(s)) => GeometrySpec::Auto {
             spacing_mm: [s; 3],
             recompute_spacing_z: false,
@@ -104,6 +111,27 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             recompute_spacing_z: false,
         },
     };
+    Ok(Reconstruction { plus, config, spec })
+}
+
+pub fn run(args: &Args) -> anyhow::Result<()> {
+    let backend = BackendChoice::parse(&args.backend)
+        .with_context(|| format!("--backend {:?}: expected auto, gpu or cpu", args.backend))?;
+    let Reconstruction { plus, config, spec } = reconstruction(
+        args.config.as_deref(),
+        args.method.as_deref(),
+        args.compounding.as_deref(),
+        args.fill_holes,
+        args.spacing,
+    )?;
+
+    let started = Instant::now();
+    let sequence = read_sequence(&args.input, &ReadLimits::default())
+        .with_context(|| format!("reading sequence {}", args.input.display()))?;
+    let transform = args.image_to_reference.as_deref().unwrap_or("ImageToReference");
+    let frames = frames_from_sequence(&sequence, plus.as_ref(), transform)
+        .with_context(|| format!("placing the frames of {} with {transform}", args.input.display()))?;
+
     let geometry = match spec {
         GeometrySpec::Auto {
             spacing_mm,

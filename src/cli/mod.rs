@@ -2,6 +2,7 @@
 
 pub mod calibrate;
 pub mod compound;
+pub mod live;
 pub mod plan;
 pub mod register;
 pub mod sweep;

@@ -16,9 +16,15 @@ use serde_json::Value;
 /// How long a test waits for a peer's next line before failing.
 pub const PEER_TIMEOUT: Duration = Duration::from_secs(20);
 
-/// The folder of the peer sources.
+/// The folder of the peer sources (this file is also used by the root package's tests).
 pub fn peers_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests").join("peers")
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let own = root.join("tests").join("peers");
+    if own.join("igtl_pyigtl_peer.py").is_file() {
+        own
+    } else {
+        root.join("drivers").join("tests").join("peers")
+    }
 }
 
 /// A port that was free a moment ago (peers that cannot bind port 0 get one this way).

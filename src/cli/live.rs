@@ -1,0 +1,395 @@
+//! `marus live`: compound a PLUS Server / SUPRA-style OpenIGTLink stream as it arrives, optionally serve
+//! the growing volume and the current slice to 3D Slicer, and write the volume at the end.
+//!
+//! ```text
+//!  --connect --> IgtlUltrasoundSource (Image_Reference, or IMAGE + TRANSFORMs paired by timestamp)
+//!       --> TrackedFrame --> LiveVolume (engine Compounder, add_frame as frames arrive) --> OUT.mha
+//!                                 \--snapshot every 0.5 s--> SlicerServer (--serve PORT)
+//! ```
+//!
+//! Extent. With an explicit extent in the config (`OutputOrigin`/`OutputExtent`) frames go straight into
+//! the final volume. With PLUS's automatic extent (the default), the extent depends on every frame, so
+//! frames are compounded live into a working volume padded around the frames so far (rebuilt from the
+//! kept frames when a frame leaves it), and at the end the kept frames are compounded once into the exact
+//! PLUS extent: OUT.mha is then byte for byte what `marus compound` makes of the same frames.
+//!
+//! Nothing is lost silently: messages that arrive while the receive queue is full, images without a pose
+//! within the pairing tolerance and unusable images are counted and reported (and the run fails if any
+//! frame was lost that way, unless `--allow-drops`).
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use marus_drivers::igtl::{
+    ClientOptions, IgtlTimestamp, IgtlUltrasoundSource, PoseSource, ProbeCalibration, SlicerOptions,
+    SlicerServer, UltrasoundStreamConfig,
+};
+use marus_drivers::{Clock, SystemClock, UltrasoundSource};
+use marus_engine::compound::{
+    BackendChoice, CompoundConfig, Compounder, CompounderOptions, GeometrySpec, plus_auto_geometry,
+};
+use marus_engine::io::{TransformName, VolumeWriteOptions, write_volume};
+use marus_engine::{TrackedFrame, Volume, VolumeGeometry};
+use nalgebra::Vector4;
+
+use crate::cli::compound::{Reconstruction, reconstruction};
+
+/// `marus live --connect HOST:PORT --output OUT.mha (--frames N | --seconds S) ...`
+#[derive(clap::Args, Debug)]
+#[command(group(clap::ArgGroup::new("stop").required(true).multiple(true).args(["frames", "seconds"])))]
+pub struct Args {
+    /// The PLUS Server / SUPRA OpenIGTLink server, `host:port`.
+    #[arg(long)]
+    pub connect: String,
+    /// Device name of the IMAGE stream (default `Image_Reference`, PLUS's image with ImageToReference).
+    #[arg(long)]
+    pub image_device: Option<String>,
+    /// Device name of a ProbeToTracker-style TRANSFORM to pair with the images (instead of the pose
+    /// embedded in the IMAGE); needs the config's ImageToProbe.
+    #[arg(long)]
+    pub transform_device: Option<String>,
+    /// With `--transform-device`: the ReferenceToTracker-style TRANSFORM (absent: compound in the tracker frame).
+    #[arg(long)]
+    pub reference_device: Option<String>,
+    /// PLUS XML configuration (`CoordinateDefinitions` ImageToProbe + `VolumeReconstruction`).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Output volume (`.mha`, `.mhd` or `.nrrd`).
+    #[arg(long)]
+    pub output: PathBuf,
+    /// Isotropic voxel spacing, mm.
+    #[arg(long)]
+    pub spacing: Option<f64>,
+    /// auto | gpu | cpu
+    #[arg(long, default_value = "auto")]
+    pub backend: String,
+    /// Serve the growing volume and the current slice to 3D Slicer on this port.
+    #[arg(long)]
+    pub serve: Option<u16>,
+    /// Stop after this many frames.
+    #[arg(long)]
+    pub frames: Option<u64>,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// Largest time difference between an image and a transform used for it, ms.
+    #[arg(long, default_value_t = 50.0)]
+    pub pairing_tolerance_ms: f64,
+    /// Write the volume even if frames were lost (dropped, unpaired or unusable).
+    #[arg(long)]
+    pub allow_drops: bool,
+}
+
+/// How often the served volume is refreshed.
+const SERVE_INTERVAL: Duration = Duration::from_millis(500);
+
+/// Padding of the working volume around the frames so far, as a fraction of their extent (at least 10 mm).
+const WORKING_PADDING: f64 = 0.5;
+
+/// The volume being compounded live (see the module docs for the two extent cases).
+struct LiveVolume {
+    config: CompoundConfig,
+    options: CompounderOptions,
+    spec: GeometrySpec,
+    /// Every frame received, and whether it is compounded (PLUS `SkipInterval`).
+    frames: Vec<(TrackedFrame, bool)>,
+    working: Option<Compounder>,
+    rebuilds: u64,
+}
+
+impl LiveVolume {
+    fn new(config: CompoundConfig, options: CompounderOptions, spec: GeometrySpec) -> Self {
+        Self {
+            config,
+            options,
+            spec,
+            frames: Vec::new(),
+            working: None,
+            rebuilds: 0,
+        }
+    }
+
+    fn clip(&self) -> Option<([i32; 2], [i32; 2])> {
+        self.config.mask.effective_clip()
+    }
+
+    fn compounder(&self, geometry: VolumeGeometry) -> anyhow::Result<Compounder> {
+        Ok(Compounder::new(
+            geometry,
+            self.config.clone(),
+            self.options.clone(),
+        )?)
+    }
+
+    /// A fresh compounder on `geometry` with every kept frame replayed in order.
+    fn rebuilt(&self, geometry: VolumeGeometry) -> anyhow::Result<Compounder> {
+        let mut c = self.compounder(geometry)?;
+        for (frame, compound) in &self.frames {
+            if *compound {
+                c.add_frame(frame)?;
+            }
+        }
+        Ok(c)
+    }
+
+    fn add(&mut self, frame: TrackedFrame) -> anyhow::Result<()> {
+        let compound = self.frames.len() % self.config.skip_interval.max(1) as usize == 0;
+        self.frames.push((frame, compound));
+        let Some((frame, _)) = self.frames.last() else {
+            return Ok(());
+        };
+        match &self.spec {
+            GeometrySpec::Explicit(g) => {
+                if self.working.is_none() {
+                    self.working = Some(self.compounder(g.clone())?);
+                }
+                if compound && let Some(c) = self.working.as_mut() {
+                    c.add_frame(frame)?;
+                }
+            }
+            GeometrySpec::Auto { spacing_mm, .. } => {
+                let inside = self
+                    .working
+                    .as_ref()
+                    .is_some_and(|c| frame_inside(c.geometry(), frame, self.clip()));
+                if inside {
+                    if compound && let Some(c) = self.working.as_mut() {
+                        c.add_frame(frame)?;
+                    }
+                } else if frame.valid && frame.pose_is_usable() {
+                    let frames: Vec<TrackedFrame> = self.frames.iter().map(|(f, _)| f.clone()).collect();
+                    let tight = plus_auto_geometry(&frames, *spacing_mm, self.clip(), false)?;
+                    self.working = Some(self.rebuilt(padded(&tight)?)?);
+                    self.rebuilds += 1;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn snapshot(&mut self) -> anyhow::Result<Option<Volume>> {
+        match self.working.as_mut() {
+            Some(c) => Ok(Some(c.snapshot()?)),
+            None => Ok(None),
+        }
+    }
+
+    /// The final volume: the working one for an explicit extent, else the exact PLUS extent.
+    fn finish(mut self) -> anyhow::Result<(Volume, Compounder)> {
+        let mut final_compounder = match &self.spec {
+            GeometrySpec::Explicit(_) => match self.working.take() {
+                Some(c) => c,
+                None => bail!("no frame was received: nothing to compound"),
+            },
+            GeometrySpec::Auto {
+                spacing_mm,
+                recompute_spacing_z,
+            } => {
+                let frames: Vec<TrackedFrame> = self.frames.iter().map(|(f, _)| f.clone()).collect();
+                let geometry = plus_auto_geometry(&frames, *spacing_mm, self.clip(), *recompute_spacing_z)
+                    .context("choosing the output extent from the received frames")?;
+                self.rebuilt(geometry)?
+            }
+        };
+        Ok((final_compounder.snapshot()?, final_compounder))
+    }
+}
+
+/// Whether the frame's clip-rectangle corners fall inside `g`.
+fn frame_inside(g: &VolumeGeometry, frame: &TrackedFrame, clip: Option<([i32; 2], [i32; 2])>) -> bool {
+    let (w, h) = (
+        f64::from(frame.image.width()) - 1.0,
+        f64::from(frame.image.height()) - 1.0,
+    );
+    let (x0, x1, y0, y1) = match clip {
+        Some((o, s)) => (
+            f64::from(o[0]).max(0.0),
+            f64::from(o[0] + s[0]).min(w),
+            f64::from(o[1]).max(0.0),
+            f64::from(o[1] + s[1]).min(h),
+        ),
+        None => (0.0, w, 0.0, h),
+    };
+    let volume_from_image = g.volume_from_reference() * frame.reference_from_image;
+    [(x0, y0), (x0, y1), (x1, y0), (x1, y1)].iter().all(|&(x, y)| {
+        let p = volume_from_image * Vector4::new(x, y, 0.0, 1.0);
+        (0..3).all(|a| p[a] >= 0.0 && p[a] <= f64::from(g.dims[a] - 1))
+    })
+}
+
+/// `tight` grown on every side by [`WORKING_PADDING`] of its extent (at least 10 mm).
+fn padded(tight: &VolumeGeometry) -> anyhow::Result<VolumeGeometry> {
+    let mut origin = tight.origin_mm;
+    let mut dims = tight.dims;
+    for a in 0..3 {
+        let span = f64::from(tight.dims[a] - 1) * tight.spacing_mm[a];
+        let pad_voxels = ((span * WORKING_PADDING).max(10.0) / tight.spacing_mm[a]).ceil();
+        origin[a] -= pad_voxels * tight.spacing_mm[a];
+        dims[a] += 2 * pad_voxels as u32;
+    }
+    Ok(VolumeGeometry::new(origin, tight.spacing_mm, dims)?)
+}
+
+fn stream_config(
+    args: &Args,
+    plus: Option<&marus_engine::io::PlusConfig>,
+) -> anyhow::Result<UltrasoundStreamConfig> {
+    let image_to_probe = plus.and_then(|p| {
+        p.transforms
+            .iter()
+            .find(|t| t.name == TransformName::new("Image", "Probe"))
+            .map(|t| t.matrix)
+    });
+    let mut config = match &args.transform_device {
+        None => UltrasoundStreamConfig::plus_image_reference(&args.connect),
+        Some(probe) => {
+            let Some(image_to_probe) = image_to_probe else {
+                bail!(
+                    "--transform-device needs the ImageToProbe calibration: give --config with an Image->Probe transform"
+                );
+            };
+            let mut c = UltrasoundStreamConfig::plus_transforms(
+                &args.connect,
+                args.image_device.as_deref().unwrap_or("Image_Image"),
+                image_to_probe,
+            );
+            c.pose = PoseSource::Transforms {
+                probe_to_tracker: probe.clone(),
+                reference_to_tracker: args.reference_device.clone(),
+                tolerance_s: args.pairing_tolerance_ms / 1e3,
+            };
+            c
+        }
+    };
+    if let Some(device) = &args.image_device {
+        config.image_device = Some(device.clone());
+    }
+    if let Some(m) = image_to_probe {
+        config.calibration = ProbeCalibration::Matrix(m);
+    }
+    // Frames are held while compounding catches up; a deeper queue than the default rides out a rebuild.
+    config.client = ClientOptions {
+        queue_capacity: 4096,
+        ..ClientOptions::default()
+    };
+    Ok(config)
+}
+
+pub fn run(args: &Args) -> anyhow::Result<()> {
+    let backend = BackendChoice::parse(&args.backend)
+        .with_context(|| format!("--backend {:?}: expected auto, gpu or cpu", args.backend))?;
+    let Reconstruction { plus, config, spec } =
+        reconstruction(args.config.as_deref(), None, None, false, args.spacing)?;
+    let options = CompounderOptions {
+        backend,
+        ..CompounderOptions::default()
+    };
+    let clock: Arc<dyn Clock> = Arc::new(SystemClock::new());
+    let mut source = IgtlUltrasoundSource::connect(stream_config(args, plus.as_ref())?, Arc::clone(&clock));
+    let mut slicer = args
+        .serve
+        .map(|port| SlicerServer::bind(&format!("0.0.0.0:{port}"), SlicerOptions::default()))
+        .transpose()
+        .context("starting the 3D Slicer server (--serve)")?;
+    let mut live = LiveVolume::new(config, options, spec);
+
+    let started = Instant::now();
+    let mut last_served = Instant::now();
+    let mut received = 0u64;
+    let mut first_frame_at = None;
+    let done = |received: u64, started: Instant| {
+        args.frames.is_some_and(|n| received >= n)
+            || args.seconds.is_some_and(|s| started.elapsed().as_secs_f64() >= s)
+    };
+    while !done(received, started) {
+        let frames = source.poll()?;
+        if frames.is_empty() {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        for stamped in frames {
+            if done(received, started) {
+                break;
+            }
+            let Some(reference_from_image) = stamped.value.reference_from_image else {
+                bail!(
+                    "{}: the stream carries no pose (a SUPRA-style stream is tracked by the robot); \
+                     use PLUS Server's Image_Reference or --transform-device",
+                    source.name()
+                );
+            };
+            first_frame_at.get_or_insert_with(Instant::now);
+            received += 1;
+            if let Some(s) = slicer.as_mut() {
+                let stamp = IgtlTimestamp::from_secs_f64(stamped.time_s);
+                s.publish_slice(&stamped.value.image, &reference_from_image, stamp)?;
+            }
+            live.add(TrackedFrame::new(
+                stamped.value.image,
+                reference_from_image,
+                stamped.time_s,
+            ))?;
+        }
+        if let Some(s) = slicer.as_mut()
+            && last_served.elapsed() >= SERVE_INTERVAL
+        {
+            if let Some(volume) = live.snapshot()? {
+                s.publish_volume(&volume, IgtlTimestamp::from_secs_f64(clock.now_s()))?;
+            }
+            s.service();
+            last_served = Instant::now();
+        }
+    }
+    // What arrived after the stop condition is not compounded, but it is not "lost" either.
+    let stats = source.stats();
+    let lost = source.dropped_frames();
+    let rebuilds = live.rebuilds;
+    let live_seconds = first_frame_at.map_or(0.0, |t| t.elapsed().as_secs_f64());
+    let finish_started = Instant::now();
+    let (volume, compounder) = live.finish()?;
+    if let Some(s) = slicer.as_mut() {
+        s.publish_volume(&volume, IgtlTimestamp::from_secs_f64(clock.now_s()))?;
+    }
+    write_volume(&args.output, &volume, VolumeWriteOptions::default())
+        .with_context(|| format!("writing {}", args.output.display()))?;
+
+    let g = compounder.geometry();
+    println!(
+        "received {received} frames in {live_seconds:.2} s over {} connection(s); compounded {} ({} invalid, {} outside)",
+        stats.connections,
+        compounder.stats().frames_accepted - compounder.stats().frames_outside,
+        compounder.stats().frames_skipped,
+        compounder.stats().frames_outside,
+    );
+    println!(
+        "lost {lost} frames: {} messages dropped (receive queue full: compounding too slow), {} images without a pose \
+         within {} ms, {} unusable images; {} messages rejected (CRC/malformed)",
+        stats.messages_dropped,
+        stats.frames_unpaired,
+        args.pairing_tolerance_ms,
+        stats.frames_unusable,
+        stats.messages_rejected
+    );
+    println!(
+        "working volume rebuilt {rebuilds} time(s); final pass {:.2} s; volume {}x{}x{} voxels of {:.3} mm, origin ({:.4}, {:.4}, {:.4}) mm -> {}",
+        finish_started.elapsed().as_secs_f64(),
+        g.dims[0],
+        g.dims[1],
+        g.dims[2],
+        g.spacing_mm[0],
+        g.origin_mm[0],
+        g.origin_mm[1],
+        g.origin_mm[2],
+        args.output.display()
+    );
+    if let Some(problem) = source.last_problem() {
+        println!("last stream problem: {problem}");
+    }
+    if lost > 0 && !args.allow_drops {
+        bail!(
+            "{lost} frames were lost (see above); the volume was written, rerun with --allow-drops to accept that"
+        );
+    }
+    Ok(())
+}

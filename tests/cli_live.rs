@@ -1,0 +1,184 @@
+//! `marus live` against a pyigtl server playing `shared/plus/SpinePhantomFreehand.igs.mha` as PLUS Server
+//! would (`drivers/tests/peers/plus_server_playback.py`): `Image_Reference` with the ImageToReference
+//! composed from the `NN_MEAN` config, or the image plus ProbeToTracker/ReferenceToTracker TRANSFORMs.
+//! The live volume is compared with `marus compound` on the same file and config: same geometry (to
+//! 1e-3 mm), and voxels within the engine's PLUS tolerance (at most 2 grey levels, as IGSIO's tests
+//! allow) on all but a tiny fraction, the difference coming from the f32 matrices of the wire; a served
+//! volume reaches a 3D Slicer-like client (pyigtl).
+#![allow(clippy::unwrap_used)]
+
+#[path = "../drivers/tests/peers/support.rs"]
+mod support;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use marus_engine::Volume;
+use marus_engine::io::{ReadLimits, read_volume};
+use support::{Peer, free_port};
+
+fn shared_plus() -> PathBuf {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/plus");
+    assert!(
+        dir.join("SpinePhantomFreehand.igs.mha").is_file(),
+        "the PLUS regression data is missing: expected {} (the shared/ folder beside the repository)",
+        dir.display()
+    );
+    dir
+}
+
+fn marus(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_marus"))
+        .args(args)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "marus {args:?} failed:\n{text}");
+    text
+}
+
+fn compound_reference(dir: &Path) -> Volume {
+    let plus = shared_plus();
+    let out = dir.join("compound.mha");
+    marus(&[
+        "compound",
+        "--input",
+        plus.join("SpinePhantomFreehand.igs.mha").to_str().unwrap(),
+        "--config",
+        plus.join("config/PlusDeviceSet_VolumeReconstructionOnly_SpinePhantom_NN_MEAN.xml")
+            .to_str()
+            .unwrap(),
+        "--backend",
+        "cpu",
+        "--output",
+        out.to_str().unwrap(),
+    ]);
+    read_volume(&out, &ReadLimits::default()).unwrap()
+}
+
+fn live(dir: &Path, mode: &str, extra: &[&str]) -> (Volume, String) {
+    let plus = shared_plus();
+    let config = plus.join("config/PlusDeviceSet_VolumeReconstructionOnly_SpinePhantom_NN_MEAN.xml");
+    let port = free_port();
+    let peer = Peer::python_script(
+        "plus_server_playback.py",
+        &[
+            port.to_string(),
+            plus.join("SpinePhantomFreehand.igs.mha").display().to_string(),
+            config.display().to_string(),
+            mode.to_owned(),
+            "--rate".into(),
+            "40".into(),
+        ],
+    );
+    peer.wait_for("listening");
+    let out = dir.join(format!("live_{mode}.mha"));
+    let connect = format!("127.0.0.1:{port}");
+    let mut args = vec![
+        "live",
+        "--connect",
+        &connect,
+        "--config",
+        config.to_str().unwrap(),
+        "--output",
+        out.to_str().unwrap(),
+        "--frames",
+        "21",
+        "--seconds",
+        "120",
+        "--backend",
+        "cpu",
+    ];
+    args.extend_from_slice(extra);
+    let report = marus(&args);
+    (read_volume(&out, &ReadLimits::default()).unwrap(), report)
+}
+
+/// (voxels that differ, largest difference in grey levels).
+fn compare(a: &Volume, b: &Volume) -> (usize, u8) {
+    assert_eq!(a.geometry.dims, b.geometry.dims, "dimensions");
+    let origin_error = (a.geometry.origin_mm - b.geometry.origin_mm).norm();
+    assert!(origin_error < 1e-3, "origins differ by {origin_error} mm");
+    assert!((a.geometry.spacing_mm - b.geometry.spacing_mm).norm() < 1e-9);
+    let mut differ = 0;
+    let mut worst = 0u8;
+    for (x, y) in a.voxels.iter().zip(&b.voxels) {
+        if x != y {
+            differ += 1;
+            worst = worst.max(x.abs_diff(*y));
+        }
+    }
+    (differ, worst)
+}
+
+#[test]
+fn live_image_reference_stream_matches_marus_compound() {
+    let dir = tempfile::tempdir().unwrap();
+    let reference = compound_reference(dir.path());
+    let (volume, report) = live(dir.path(), "embedded", &[]);
+    assert!(report.contains("received 21 frames"), "{report}");
+    assert!(report.contains("lost 0 frames"), "{report}");
+    let (differ, worst) = compare(&volume, &reference);
+    let fraction = differ as f64 / volume.voxels.len() as f64;
+    println!(
+        "Image_Reference: {differ} of {} voxels differ (max {worst} grey levels)",
+        volume.voxels.len()
+    );
+    assert!(
+        fraction < 1e-3,
+        "{differ} voxels ({:.4} %) differ",
+        fraction * 100.0
+    );
+}
+
+#[test]
+fn live_transform_streams_match_marus_compound_and_serve_slicer() {
+    let dir = tempfile::tempdir().unwrap();
+    let reference = compound_reference(dir.path());
+    let serve = free_port();
+    let serve_arg = serve.to_string();
+    let viewer = std::thread::spawn(move || {
+        let peer = Peer::pyigtl("watch-client", serve, &["1"]);
+        let seen = peer.wait_for("received");
+        (
+            seen["device"].as_str().unwrap_or_default().to_owned(),
+            seen["crc_ok"].as_bool(),
+        )
+    });
+    let (volume, report) = live(
+        dir.path(),
+        "transforms",
+        &[
+            "--image-device",
+            "Image_Image",
+            "--transform-device",
+            "ProbeToTracker",
+            "--reference-device",
+            "ReferenceToTracker",
+            "--serve",
+            &serve_arg,
+        ],
+    );
+    assert!(report.contains("received 21 frames"), "{report}");
+    let (differ, worst) = compare(&volume, &reference);
+    let fraction = differ as f64 / volume.voxels.len() as f64;
+    println!(
+        "TRANSFORMs: {differ} of {} voxels differ (max {worst} grey levels)",
+        volume.voxels.len()
+    );
+    assert!(
+        fraction < 1e-3,
+        "{differ} voxels ({:.4} %) differ",
+        fraction * 100.0
+    );
+    let (device, crc_ok) = viewer.join().unwrap();
+    assert!(
+        device == "marus_slice" || device == "marus_volume",
+        "served {device:?}"
+    );
+    assert_eq!(crc_ok, Some(true));
+}
