@@ -2,9 +2,10 @@
 //! would (`drivers/tests/peers/plus_server_playback.py`): `Image_Reference` with the ImageToReference
 //! composed from the `NN_MEAN` config, or the image plus ProbeToTracker/ReferenceToTracker TRANSFORMs.
 //! The live volume is compared with `marus compound` on the same file and config: same geometry (to
-//! 1e-3 mm), and voxels within the engine's PLUS tolerance (at most 2 grey levels, as IGSIO's tests
-//! allow) on all but a tiny fraction, the difference coming from the f32 matrices of the wire; a served
-//! volume reaches a 3D Slicer-like client (pyigtl).
+//! 1e-3 mm) and all but < 0.1 % of the voxels equal (measured: 155 of 1 636 110, up to 15 grey levels:
+//! the wire carries f32 matrices, which moves a few nearest-neighbour assignments); and, compounded
+//! offline from the frames exactly as they were received (f32-rounded poses), byte for byte identical.
+//! A served volume reaches a 3D Slicer-like client (pyigtl).
 #![allow(clippy::unwrap_used)]
 
 #[path = "../drivers/tests/peers/support.rs"]
@@ -13,8 +14,14 @@ mod support;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use marus_drivers::igtl::ImageMatrix;
 use marus_engine::Volume;
-use marus_engine::io::{ReadLimits, read_volume};
+use marus_engine::compound::{
+    BackendChoice, CompoundConfig, Compounder, CompounderOptions, GeometrySpec, plus_auto_geometry,
+    plus_geometry,
+};
+use marus_engine::io::{ReadLimits, frames_from_sequence, read_plus_config, read_sequence, read_volume};
+use nalgebra::Vector4;
 use support::{Peer, free_port};
 
 fn shared_plus() -> PathBuf {
@@ -96,6 +103,57 @@ fn live(dir: &Path, mode: &str, extra: &[&str]) -> (Volume, String) {
     args.extend_from_slice(extra);
     let report = marus(&args);
     (read_volume(&out, &ReadLimits::default()).unwrap(), report)
+}
+
+/// `marus compound`'s pipeline on the file's frames with each ImageToReference rounded the way it travels
+/// as `Image_Reference`: pyigtl casts the matrix to f32, computes the centre from it, sends f32; the
+/// receiver rebuilds the pixel matrix from that ([`ImageMatrix::world_from_ijk`]).
+fn compound_wire_rounded_frames() -> Volume {
+    let plus = shared_plus();
+    let sequence = read_sequence(&plus.join("SpinePhantomFreehand.igs.mha"), &ReadLimits::default()).unwrap();
+    let config = read_plus_config(
+        &plus.join("config/PlusDeviceSet_VolumeReconstructionOnly_SpinePhantom_NN_MEAN.xml"),
+    )
+    .unwrap();
+    let mut frames = frames_from_sequence(&sequence, Some(&config), "ImageToReference").unwrap();
+    for f in &mut frames {
+        let (w, h) = (f.image.width(), f.image.height());
+        let m32 = f.reference_from_image.map(|v| f64::from(v as f32));
+        let centre = m32 * Vector4::new((f64::from(w) - 1.0) / 2.0, (f64::from(h) - 1.0) / 2.0, 0.0, 1.0);
+        let col = |c: usize| [m32[(0, c)] as f32, m32[(1, c)] as f32, m32[(2, c)] as f32];
+        let wire = ImageMatrix {
+            i_mm: col(0),
+            j_mm: col(1),
+            k_mm: col(2),
+            centre_mm: [centre.x as f32, centre.y as f32, centre.z as f32],
+        };
+        f.reference_from_image = wire.world_from_ijk([w as u16, h as u16, 1]);
+    }
+    let reconstruction = config.reconstruction.unwrap();
+    let compound_config = CompoundConfig::from_plus(&reconstruction).unwrap();
+    let GeometrySpec::Auto {
+        spacing_mm,
+        recompute_spacing_z,
+    } = plus_geometry(&reconstruction, false).unwrap()
+    else {
+        panic!("the NN_MEAN config has an automatic extent")
+    };
+    let geometry = plus_auto_geometry(
+        &frames,
+        spacing_mm,
+        compound_config.mask.effective_clip(),
+        recompute_spacing_z,
+    )
+    .unwrap();
+    let options = CompounderOptions {
+        backend: BackendChoice::Cpu,
+        ..CompounderOptions::default()
+    };
+    let mut compounder = Compounder::new(geometry, compound_config, options).unwrap();
+    for f in &frames {
+        compounder.add_frame(f).unwrap();
+    }
+    compounder.snapshot().unwrap()
 }
 
 /// (voxels that differ, largest difference in grey levels).
