@@ -7,7 +7,7 @@ use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use marus_pipeline::calibration::{RobustParams, calibrate_hand_eye};
-use marus_pipeline::monitor::{MarkerSample, Monitor, MonitorEvent, MonitorParams};
+use marus_pipeline::monitor::{MarkerSample, Monitor, MonitorParams, MonitorState};
 use marus_pipeline::planning::{PlanningParams, plan_sweep};
 use marus_pipeline::registration::{RegistrationParams, register_markers};
 use nalgebra::{Isometry3, Point3, Vector3};
@@ -86,25 +86,33 @@ fn monitor(c: &mut Criterion) {
             black_box(tracking.observe(&frame(t, Vector3::zeros()), t))
         });
     });
-    // Waiting for stillness: a motion was detected; every observation evaluates the 1 s window
-    // (30 frames x 5 markers) and, once still for the settle time, re-registers.
-    let mut waiting = Monitor::new(params);
+    // Waiting for stillness: a motion was detected and the object is still again; with the settle
+    // time and timeout made infinite, every observation runs the full window test (30 frames x 5
+    // markers: count, span, least-squares velocity, radius) and never re-registers.
+    let mut waiting_params = params;
+    waiting_params.settle_s = f64::INFINITY;
+    waiting_params.settle_timeout_s = f64::INFINITY;
+    let mut waiting = Monitor::new(waiting_params);
     let mut t = 0.0;
-    while t < 1.5 {
-        waiting.observe(&frame(t, Vector3::zeros()), t);
+    let moved = Vector3::new(40.0, 0.0, 0.0);
+    while t < 3.0 {
+        let offset = if t < 1.5 { Vector3::zeros() } else { moved };
+        waiting.observe(&frame(t, offset), t);
         t += 1.0 / 30.0;
     }
-    let shifted = Vector3::new(40.0, 0.0, 0.0);
+    assert!(matches!(
+        waiting.state(),
+        MonitorState::WaitingForStill {
+            still_since_s: Some(_),
+            ..
+        }
+    ));
     c.bench_function(
-        "monitor observe, waiting for stillness (window test), 5 markers",
+        "monitor observe, waiting for stillness (full window test), 5 markers",
         |b| {
             b.iter(|| {
                 t += 1.0 / 30.0;
-                // Keep it moving so the window test runs in full but never passes.
-                let wobble = shifted * (t * 7.0).sin();
-                let event = waiting.observe(&frame(t, wobble), t);
-                assert!(!matches!(event, MonitorEvent::Aborted(_)) || t > 30.0);
-                black_box(event)
+                black_box(waiting.observe(&frame(t, moved), t))
             });
         },
     );

@@ -202,4 +202,4 @@ pub fn to_points(values: &[[f64; 3]]) -> Vec<Point3<f64>> {
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

@@ -112,6 +112,48 @@ fn prediction_jacobian(q: &Point3<f64>, pivot: &Point3<f64>) -> SMatrix<f64, 3, 
     j
 }
 
+/// The weighted normal equations at one transform.
+struct NormalEquations {
+    /// `sum J^T W J`.
+    normal: Matrix6<f64>,
+    /// `sum J^T W r`.
+    gradient: Vector6<f64>,
+    /// `sum r^T W r`.
+    chi_square: f64,
+    /// Centroid of the predictions, the pivot of the linearisation.
+    pivot: Point3<f64>,
+}
+
+/// The weighted normal equations of `transform`; `None` when a residual covariance is singular.
+fn normal_equations(
+    transform: &Isometry3<f64>,
+    before: &[Point3<f64>],
+    after: &[Point3<f64>],
+    noise_before: &MarkerNoise,
+    noise_after: &MarkerNoise,
+) -> Option<NormalEquations> {
+    let covariances = residual_covariances(transform, before, after, noise_before, noise_after);
+    let predictions: Vec<Point3<f64>> = before.iter().map(|b| transform * b).collect();
+    let pivot = centroid(&predictions);
+    let mut normal = Matrix6::zeros();
+    let mut gradient = Vector6::zeros();
+    let mut chi_square = 0.0;
+    for ((q, a), s) in predictions.iter().zip(after).zip(&covariances) {
+        let w = s.try_inverse()?;
+        let j = prediction_jacobian(q, &pivot);
+        let r = a - q;
+        normal += j.transpose() * w * j;
+        gradient += j.transpose() * w * r;
+        chi_square += (r.transpose() * w * r)[(0, 0)];
+    }
+    Some(NormalEquations {
+        normal,
+        gradient,
+        chi_square,
+        pivot,
+    })
+}
+
 /// Covariance-weighted rigid fit: SVD start, then Gauss-Newton on `sum r^T S^-1 r` with the
 /// residual covariances re-evaluated at the current rotation. `None` when the normal matrix is
 /// singular (fewer than three non-collinear markers).
@@ -122,31 +164,14 @@ pub fn fit_weighted(
     noise_after: &MarkerNoise,
 ) -> Option<WeightedFit> {
     let mut transform = fit_rigid_unchecked(before, after);
-    let mut result = None;
     for _ in 0..8 {
-        let covariances = residual_covariances(&transform, before, after, noise_before, noise_after);
-        let predictions: Vec<Point3<f64>> = before.iter().map(|b| transform * b).collect();
-        let pivot = centroid(&predictions);
-        let mut normal = Matrix6::zeros();
-        let mut gradient = Vector6::zeros();
-        let mut chi_square = 0.0;
-        for ((q, a), s) in predictions.iter().zip(after).zip(&covariances) {
-            let w = s.try_inverse()?;
-            let j = prediction_jacobian(q, &pivot);
-            let r = a - q;
-            normal += j.transpose() * w * j;
-            gradient += j.transpose() * w * r;
-            chi_square += (r.transpose() * w * r)[(0, 0)];
-        }
-        let covariance = normal.try_inverse()?;
-        let step = covariance * gradient;
-        result = Some(WeightedFit {
-            transform,
-            covariance,
+        let NormalEquations {
+            normal,
+            gradient,
             pivot,
-            chi_square,
-            dof: (3 * before.len()).saturating_sub(6),
-        });
+            ..
+        } = normal_equations(&transform, before, after, noise_before, noise_after)?;
+        let step = normal.try_inverse()? * gradient;
         let (w, v) = (
             Vector3::new(step[0], step[1], step[2]),
             Vector3::new(step[3], step[4], step[5]),
@@ -162,23 +187,16 @@ pub fn fit_weighted(
             break;
         }
     }
-    // Report the chi-square and covariance at the final transform.
-    let covariances = residual_covariances(&transform, before, after, noise_before, noise_after);
-    let predictions: Vec<Point3<f64>> = before.iter().map(|b| transform * b).collect();
-    let pivot = centroid(&predictions);
-    let mut normal = Matrix6::zeros();
-    let mut chi_square = 0.0;
-    for ((q, a), s) in predictions.iter().zip(after).zip(&covariances) {
-        let w = s.try_inverse()?;
-        let j = prediction_jacobian(q, &pivot);
-        let r = a - q;
-        normal += j.transpose() * w * j;
-        chi_square += (r.transpose() * w * r)[(0, 0)];
-    }
-    let covariance = normal.try_inverse().or(result.map(|r| r.covariance))?;
+    // The chi-square and covariance at the final transform.
+    let NormalEquations {
+        normal,
+        chi_square,
+        pivot,
+        ..
+    } = normal_equations(&transform, before, after, noise_before, noise_after)?;
     Some(WeightedFit {
         transform,
-        covariance,
+        covariance: normal.try_inverse()?,
         pivot,
         chi_square,
         dof: (3 * before.len()).saturating_sub(6),

@@ -4,6 +4,7 @@
 //! slipped-marker case.
 
 use super::*;
+use crate::calibration::tests::mean_sd;
 use nalgebra::{Translation3, Unit, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -177,13 +178,6 @@ struct Tally {
     detected: usize,
     false_exclusions: usize,
     wrongly_resumed: usize,
-}
-
-fn mean_sd(values: &[f64]) -> (f64, f64) {
-    let n = values.len() as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
-    (mean, var.sqrt())
 }
 
 fn path_error(estimate: &Isometry3<f64>, truth: &Isometry3<f64>, path: &[Point3<f64>]) -> f64 {
