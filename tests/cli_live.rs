@@ -1,5 +1,5 @@
 //! `marus live` against a pyigtl server playing `shared/plus/SpinePhantomFreehand.igs.mha` as PLUS Server
-//! would (`drivers/tests/peers/plus_server_playback.py`): `Image_Reference` with the ImageToReference
+//! would (`drivers/tests/peers/plus_server_playback.py`): `Image_Reference` with the `ImageToReference`
 //! composed from the `NN_MEAN` config, or the image plus ProbeToTracker/ReferenceToTracker TRANSFORMs.
 //! The live volume is compared with `marus compound` on the same file and config: same geometry (to
 //! 1e-3 mm) and all but < 0.1 % of the voxels equal (measured: 155 of 1 636 110, up to 15 grey levels:
@@ -105,7 +105,7 @@ fn live(dir: &Path, mode: &str, extra: &[&str]) -> (Volume, String) {
     (read_volume(&out, &ReadLimits::default()).unwrap(), report)
 }
 
-/// `marus compound`'s pipeline on the file's frames with each ImageToReference rounded the way it travels
+/// `marus compound`'s pipeline on the file's frames with each `ImageToReference` rounded the way it travels
 /// as `Image_Reference`: pyigtl casts the matrix to f32, computes the centre from it, sends f32; the
 /// receiver rebuilds the pixel matrix from that ([`ImageMatrix::world_from_ijk`]).
 fn compound_wire_rounded_frames() -> Volume {
@@ -190,6 +190,13 @@ fn live_image_reference_stream_matches_marus_compound() {
         fraction < 1e-3,
         "{differ} voxels ({:.4} %) differ",
         fraction * 100.0
+    );
+    // On the frames as they were received (f32 poses), the live volume is byte for byte the offline one.
+    let same_frames = compound_wire_rounded_frames();
+    assert_eq!(
+        compare(&volume, &same_frames),
+        (0, 0),
+        "live vs offline compounding of the received frames"
     );
 }
 

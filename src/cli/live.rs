@@ -43,17 +43,17 @@ pub struct Args {
     /// The PLUS Server / SUPRA OpenIGTLink server, `host:port`.
     #[arg(long)]
     pub connect: String,
-    /// Device name of the IMAGE stream (default `Image_Reference`, PLUS's image with ImageToReference).
+    /// Device name of the IMAGE stream (default `Image_Reference`, PLUS's image with `ImageToReference`).
     #[arg(long)]
     pub image_device: Option<String>,
     /// Device name of a ProbeToTracker-style TRANSFORM to pair with the images (instead of the pose
-    /// embedded in the IMAGE); needs the config's ImageToProbe.
+    /// embedded in the IMAGE); needs the config's `ImageToProbe`.
     #[arg(long)]
     pub transform_device: Option<String>,
     /// With `--transform-device`: the ReferenceToTracker-style TRANSFORM (absent: compound in the tracker frame).
     #[arg(long)]
     pub reference_device: Option<String>,
-    /// PLUS XML configuration (`CoordinateDefinitions` ImageToProbe + `VolumeReconstruction`).
+    /// PLUS XML configuration (`CoordinateDefinitions` `ImageToProbe` + `VolumeReconstruction`).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Output volume (`.mha`, `.mhd` or `.nrrd`).
@@ -135,7 +135,10 @@ impl LiveVolume {
     }
 
     fn add(&mut self, frame: TrackedFrame) -> anyhow::Result<()> {
-        let compound = self.frames.len() % self.config.skip_interval.max(1) as usize == 0;
+        let compound = self
+            .frames
+            .len()
+            .is_multiple_of(self.config.skip_interval.max(1) as usize);
         self.frames.push((frame, compound));
         let Some((frame, _)) = self.frames.last() else {
             return Ok(());
