@@ -34,14 +34,17 @@
 //! - **Watched markers**: the paper watches the two end markers; we watch every marker seen (a motion
 //!   that turns the object about the line moves the side markers most), so a motion is seen by
 //!   whichever markers are in view ([`MonitorParams::watch_all_markers`]).
-//! - **Lost**: fewer than [`MonitorParams::min_visible_markers`] (4, the fewest a cross-checked
-//!   re-registration needs) seen within 0.5 s. One marker hidden by the probe or the arm (which happens
-//!   near the line's ends, where the end markers are) leaves four that still detect a motion and
-//!   re-register it, so the sweep goes on; with fewer, nothing can be checked and the controller must
-//!   stop. Once enough are back the object may have moved meanwhile: the monitor waits for stillness
-//!   and re-registers as after a motion. The reference needs every marker (the paper: visibility is
-//!   guaranteed at initialisation); a re-registration uses the markers still in both windows, and the
-//!   hidden markers' new reference positions are predicted by the registration.
+//! - **Lost**: fewer than [`MonitorParams::min_visible_markers`] (3: the fewest that reveal any rigid
+//!   motion, a turn about the axis through two markers included) seen within 0.5 s. The probe and the
+//!   arm hide markers near the line's ends, where the end markers are (one or two of five, seen from an
+//!   overhead camera); the markers still in view keep watching, so the sweep goes on. With fewer, the
+//!   object is not watched and the controller must stop, without moving. Once enough are back the
+//!   object may have moved meanwhile: the monitor waits for stillness and re-registers as after a
+//!   motion. The reference needs every marker (the paper: visibility is guaranteed at initialisation).
+//! - **Re-registration** needs [`MonitorParams::min_registration_markers`] (4: a fit of three plus one
+//!   to cross-check it) still over the window; with fewer in view it waits (the controller lifts the
+//!   probe out of the camera's line of sight meanwhile, see [`Monitor::markers_in_view`]). It uses the
+//!   markers in view; the hidden ones' new reference positions are predicted by the registration.
 //! - **Settle timeout**: no still window within 30 s of the detection ends the sweep.
 
 use std::collections::VecDeque;
@@ -85,8 +88,10 @@ pub struct MonitorParams {
     pub settle_s: f64,
     /// A marker unseen for longer than this is out of view, s.
     pub lost_timeout_s: f64,
-    /// With a reference, fewer markers in view than this is "lost" (stop); at least 4.
+    /// With a reference, fewer markers in view than this is "lost" (stop); at least 3.
     pub min_visible_markers: usize,
+    /// A re-registration waits until this many markers are still in view; at least 4.
+    pub min_registration_markers: usize,
     /// Watch every marker in view for motion (`true`), or only the end markers (the paper).
     pub watch_all_markers: bool,
     /// Longest wait for stillness after a motion, s.
@@ -113,7 +118,8 @@ impl MonitorParams {
             still_radius_mm: 6.0,
             settle_s: 0.5,
             lost_timeout_s: 0.5,
-            min_visible_markers: 4,
+            min_visible_markers: 3,
+            min_registration_markers: 4,
             watch_all_markers: true,
             settle_timeout_s: 30.0,
             noise: MarkerNoise::default(),
@@ -277,6 +283,56 @@ impl Monitor {
         self.path_mm.as_deref()
     }
 
+    /// Gives the marker positions of a frame from a source without identities (a camera-based detector)
+    /// this monitor's ids: each detection goes to the marker expected nearest, within `gate_mm`, by an
+    /// optimal assignment. A marker's expected position is its last observation when recent, else its
+    /// reference (current while the object is still, predicted by the last re-registration for markers
+    /// that were hidden); a marker hidden while the object moves has none until it is re-registered, so
+    /// it cannot be confused with another. Before any observation, detections take the ids in order
+    /// (all markers are in view when the reference is taken). Detections matching no marker are dropped.
+    pub fn label(&self, positions: &[Point3<f64>], time_s: f64, gate_mm: f64) -> Vec<MarkerSample> {
+        let ids = &self.params.marker_ids;
+        if self.history.iter().all(VecDeque::is_empty) {
+            return positions
+                .iter()
+                .zip(ids)
+                .map(|(p, &id)| MarkerSample {
+                    id,
+                    position_camera_mm: *p,
+                })
+                .collect();
+        }
+        let moving = matches!(self.state, MonitorState::WaitingForStill { .. });
+        let expected: Vec<Option<Point3<f64>>> = (0..ids.len())
+            .map(|k| match (self.history[k].back(), &self.reference) {
+                (Some(&(t, p)), _) if time_s - t <= self.params.lost_timeout_s => Some(p),
+                _ if moving => None,
+                (_, Some(reference)) => Some(reference[k]),
+                (Some(&(_, p)), None) => Some(p),
+                (None, None) => None,
+            })
+            .collect();
+        let cost: Vec<Vec<f64>> = expected
+            .iter()
+            .map(|e| {
+                positions
+                    .iter()
+                    .map(|p| e.map_or(f64::INFINITY, |e| (p - e).norm()))
+                    .collect()
+            })
+            .collect();
+        crate::markers::assign_min_cost(&cost, gate_mm)
+            .iter()
+            .enumerate()
+            .filter_map(|(k, d)| {
+                d.map(|d| MarkerSample {
+                    id: ids[k],
+                    position_camera_mm: positions[d],
+                })
+            })
+            .collect()
+    }
+
     /// One camera frame: the markers seen in it (unknown ids are ignored) at acquisition time
     /// `time_s`. Call it for frames without markers too (an empty slice), so lost markers are noticed.
     pub fn observe(&mut self, markers: &[MarkerSample], time_s: f64) -> MonitorEvent {
@@ -322,7 +378,7 @@ impl Monitor {
                 detected_s,
                 still_since_s,
             } => match (
-                self.still_window(time_s, onset_s, self.params.min_visible_markers.max(4)),
+                self.still_window(time_s, onset_s, self.params.min_registration_markers.max(4)),
                 still_since_s,
             ) {
                 (Some((after, frames)), Some(since)) if time_s - since >= self.params.settle_s => {
@@ -350,10 +406,19 @@ impl Monitor {
                 since_s,
                 had_reference,
             } => {
-                let all_back = self.last_seen_s.iter().all(|seen| {
-                    seen.is_some_and(|t| time_s - t <= self.params.lost_timeout_s && t > since_s)
-                });
-                if all_back {
+                let back = self
+                    .last_seen_s
+                    .iter()
+                    .filter(|seen| {
+                        seen.is_some_and(|t| time_s - t <= self.params.lost_timeout_s && t > since_s)
+                    })
+                    .count();
+                let needed = if had_reference {
+                    self.min_in_view()
+                } else {
+                    self.history.len()
+                };
+                if back >= needed {
                     self.state = if had_reference {
                         MonitorState::WaitingForStill {
                             onset_s: since_s,
@@ -370,6 +435,22 @@ impl Monitor {
             }
             MonitorState::Aborted => MonitorEvent::Nothing,
         }
+    }
+
+    /// How many markers were seen within the lost timeout before `time_s`.
+    pub fn markers_in_view(&self, time_s: f64) -> usize {
+        self.last_seen_s
+            .iter()
+            .filter(|seen| seen.is_some_and(|t| time_s - t <= self.params.lost_timeout_s))
+            .count()
+    }
+
+    /// The fewest markers in view that still watch the object.
+    fn min_in_view(&self) -> usize {
+        self.params
+            .min_visible_markers
+            .max(3)
+            .min(self.params.marker_ids.len())
     }
 
     fn check_lost(&mut self, time_s: f64) -> Option<MonitorEvent> {
@@ -397,13 +478,7 @@ impl Monitor {
                     && missing
                         .iter()
                         .any(|(id, _)| self.params.end_marker_ids.contains(id));
-                in_view
-                    < self
-                        .params
-                        .min_visible_markers
-                        .max(4)
-                        .min(self.params.marker_ids.len())
-                    || end_marker_missing
+                in_view < self.min_in_view() || end_marker_missing
             }
         };
         if !lost {

@@ -28,8 +28,9 @@ use marus_drivers::{
 };
 use marus_engine::{SegmentId, TrackedFrame};
 use marus_pipeline::CameraIntrinsics;
-use marus_pipeline::markers::{MarkerTracker, TrackerParams};
-use marus_pipeline::monitor::{AbortReason, MarkerSample, Monitor, MonitorEvent, MonitorParams};
+use marus_pipeline::monitor::{
+    AbortReason, MarkerSample, Monitor, MonitorEvent, MonitorParams, MonitorState,
+};
 use marus_pipeline::planning::{SweepPlan, plan_sweep};
 use marus_pipeline::registration::Decision;
 use marus_pipeline::vision::{self, SweepPath as VisionPath};
@@ -280,6 +281,8 @@ pub struct SweepController {
     contact_since_s: Option<f64>,
     /// Where the current lift/retract move goes (fixed when it starts).
     lift_target: Option<Isometry3<f64>>,
+    /// The probe was lifted while halted so the camera sees the markers again.
+    view_lifted: bool,
     stop_requested_s: Option<f64>,
     poses: PoseHistory,
     forces: VecDeque<(f64, f64)>,
@@ -290,8 +293,6 @@ pub struct SweepController {
     withheld_from_s: Option<f64>,
     pending: VecDeque<PendingFrame>,
     probe_from_image: Option<Matrix4<f64>>,
-    /// Gives ids to marker observations that come without (camera-based detection).
-    tracker: MarkerTracker,
     planning_failures: usize,
     log: SweepLog,
 }
@@ -321,6 +322,7 @@ impl SweepController {
             progress_history: VecDeque::new(),
             contact_since_s: None,
             lift_target: None,
+            view_lifted: false,
             stop_requested_s: None,
             poses: PoseHistory::new(10.0),
             forces: VecDeque::new(),
@@ -330,11 +332,6 @@ impl SweepController {
             withheld_from_s: None,
             pending: VecDeque::new(),
             probe_from_image: None,
-            // Tracks live for the whole sweep: a marker hidden for a while must come back with its id.
-            tracker: MarkerTracker::new(TrackerParams {
-                max_missed_frames: u32::MAX,
-                ..TrackerParams::default()
-            }),
             planning_failures: 0,
             log: SweepLog {
                 segments: 1,
@@ -468,31 +465,37 @@ impl SweepController {
         Ok(())
     }
 
-    /// Associates the planned markers with the marker source's ids and starts the monitor.
+    /// Associates the planned markers with the marker source's observations and starts the monitor. Ids
+    /// are the source's, or, from a source without identities, the observations' order in this set.
     fn start_monitor(&mut self, markers: &[MarkerObservation]) -> Result<(), String> {
         let Some(seen) = &self.log.vision else {
             return Ok(());
         };
-        let detected: Vec<Point3<f64>> = seen
-            .markers
-            .markers
-            .iter()
-            .map(marus_pipeline::markers::MarkerDetection::centre)
-            .collect();
-        let nearest_id = |p: &Point3<f64>| {
+        let labelled: Vec<(u32, Point3<f64>)> = if markers.iter().all(|m| m.id.is_some()) {
             markers
                 .iter()
-                .filter_map(|m| m.id.map(|id| (id, (m.position_camera_mm - p).norm())))
+                .filter_map(|m| m.id.map(|id| (id, m.position_camera_mm)))
+                .collect()
+        } else {
+            (0u32..)
+                .zip(markers.iter().map(|m| m.position_camera_mm))
+                .collect()
+        };
+        let nearest_id = |p: &Point3<f64>| {
+            labelled
+                .iter()
+                .map(|(id, q)| (*id, (q - p).norm()))
                 .filter(|(_, d)| *d <= self.config.marker_association_mm)
                 .min_by(|a, b| a.1.total_cmp(&b.1))
                 .map(|(id, _)| id)
         };
-        let mut ids: Vec<u32> = markers.iter().filter_map(|m| m.id).collect();
+        let mut ids: Vec<u32> = labelled.iter().map(|(id, _)| *id).collect();
         ids.sort_unstable();
         ids.dedup();
         let mut end_ids = Vec::new();
         for &k in &seen.end_markers {
-            let id = nearest_id(&detected[k]).ok_or_else(|| {
+            let centre = seen.markers.markers[k].centre();
+            let id = nearest_id(&centre).ok_or_else(|| {
                 format!("end marker {k} of the plan matches no marker of the marker source")
             })?;
             end_ids.push(id);
@@ -520,10 +523,13 @@ impl SweepController {
 
     fn on_markers(&mut self, markers: &Stamped<Vec<MarkerObservation>>, out: &mut Vec<Command>) {
         let now_s = markers.time_s;
-        let markers = &self.with_ids(markers);
         self.last_marker_s = Some(now_s);
         if self.monitor.is_none() {
-            if self.path.is_none() {
+            let Some(seen) = &self.log.vision else {
+                return;
+            };
+            // The reference takes every marker: start on a set that holds all the planned ones.
+            if self.path.is_none() || markers.value.len() < seen.markers.markers.len() {
                 return;
             }
             if let Err(message) = self.start_monitor(&markers.value) {
@@ -531,18 +537,23 @@ impl SweepController {
                 return;
             }
         }
-        let samples: Vec<MarkerSample> = markers
-            .value
-            .iter()
-            .filter_map(|m| {
-                m.id.map(|id| MarkerSample {
-                    id,
-                    position_camera_mm: m.position_camera_mm,
-                })
-            })
-            .collect();
         let Some(monitor) = self.monitor.as_mut() else {
             return;
+        };
+        let samples: Vec<MarkerSample> = if markers.value.iter().all(|m| m.id.is_some()) {
+            markers
+                .value
+                .iter()
+                .filter_map(|m| {
+                    m.id.map(|id| MarkerSample {
+                        id,
+                        position_camera_mm: m.position_camera_mm,
+                    })
+                })
+                .collect()
+        } else {
+            let positions: Vec<Point3<f64>> = markers.value.iter().map(|m| m.position_camera_mm).collect();
+            monitor.label(&positions, now_s, self.config.marker_association_mm)
         };
         let state_before = std::mem::discriminant(monitor.state());
         let event = monitor.observe(&samples, now_s);
@@ -551,24 +562,6 @@ impl SweepController {
             self.log.timeline.push((now_s, state));
         }
         self.on_monitor_event(event, now_s, out);
-    }
-
-    /// The observations with ids: as given, or from the tracker when the source gives none.
-    fn with_ids(&mut self, markers: &Stamped<Vec<MarkerObservation>>) -> Stamped<Vec<MarkerObservation>> {
-        if markers.value.iter().all(|m| m.id.is_some()) {
-            return markers.clone();
-        }
-        let positions: Vec<Point3<f64>> = markers.value.iter().map(|m| m.position_camera_mm).collect();
-        let ids = self.tracker.update(&positions, markers.time_s);
-        let value = positions
-            .iter()
-            .zip(ids)
-            .map(|(p, id)| MarkerObservation {
-                id: Some(id),
-                position_camera_mm: *p,
-            })
-            .collect();
-        Stamped::new(markers.time_s, value)
     }
 
     fn on_monitor_event(&mut self, event: MonitorEvent, now_s: f64, out: &mut Vec<Command>) {
@@ -666,6 +659,7 @@ impl SweepController {
             return;
         }
         out.push(Command::StopRobot);
+        self.lift_target = None;
         self.stop_requested_s = Some(detected_s);
         self.withheld_from_s = Some(self.withheld_from_s.map_or(onset_s, |w| w.min(onset_s)));
         let breakpoint_mm = self.progress_at(onset_s);
@@ -729,9 +723,17 @@ impl SweepController {
         self.s_measured_mm = s_resume;
         self.s_command_mm = s_resume;
         self.progress_history.clear();
+        // Already lifted for the camera's view: go straight to the breakpoint.
+        let stage = if self.view_lifted {
+            ApproachStage::Transit
+        } else {
+            ApproachStage::Lift
+        };
+        self.view_lifted = false;
+        self.lift_target = None;
         self.phase = Phase::Approach {
             s_mm: s_resume,
-            stage: ApproachStage::Lift,
+            stage,
         };
         self.drive(now_s, out);
     }
@@ -752,6 +754,14 @@ impl SweepController {
     // Robot
 
     fn on_tick(&mut self, now_s: f64, out: &mut Vec<Command>) {
+        if self.phase == Phase::Halted(HaltCause::MarkersLost)
+            && let Some(record) = self.log.motions.last()
+            && now_s - record.detected_s > self.config.blind_abort_s
+        {
+            let reason = format!("too few markers in view for {:.0} s", self.config.blind_abort_s);
+            self.abort(reason, now_s, out);
+            return;
+        }
         if let Some(last) = self.last_marker_s
             && now_s - last > self.config.camera_timeout_s
             && let Some(monitor) = self.monitor.as_mut()
@@ -913,7 +923,8 @@ impl SweepController {
                     Some(self.free_move(target))
                 }
             }
-            Phase::Planning | Phase::Halted(_) | Phase::Done | Phase::Aborted => None,
+            Phase::Halted(_) => self.view_lift(&here, &lifted, now_s),
+            Phase::Planning | Phase::Done | Phase::Aborted => None,
         };
         if let Some(command) = command {
             match self.config.safety.check_command(&command) {
@@ -971,6 +982,43 @@ impl SweepController {
             contact_force_n: Some(self.config.contact_force_n),
             max_speed_mm_s: self.config.sweep_speed_mm_s,
         })
+    }
+
+    /// While halted after a motion with three markers in view (the object is watched) but fewer than the
+    /// four a re-registration needs, the probe and arm are most likely hiding the others: lift the probe
+    /// along its axis, away from the patient, once, so the camera sees them again. Never while blind.
+    fn view_lift(
+        &mut self,
+        here: &Isometry3<f64>,
+        lifted: &dyn Fn(&Isometry3<f64>) -> Isometry3<f64>,
+        now_s: f64,
+    ) -> Option<RobotCommand> {
+        let monitor = self.monitor.as_ref()?;
+        let waiting = matches!(monitor.state(), MonitorState::WaitingForStill { .. });
+        let in_view = monitor.markers_in_view(now_s);
+        if let Some(target) = self.lift_target {
+            return Some(self.free_move(target));
+        }
+        if self.view_lifted || !waiting || !(3..4).contains(&in_view) {
+            return None;
+        }
+        let halted_long_enough = self
+            .log
+            .motions
+            .last()
+            .and_then(|m| m.halted_s)
+            .is_some_and(|t| now_s - t >= 0.5);
+        if !halted_long_enough {
+            return None;
+        }
+        self.view_lifted = true;
+        let target = lifted(here);
+        self.lift_target = Some(target);
+        self.log.timeline.push((
+            now_s,
+            format!("lifting the probe: only {in_view} markers in view"),
+        ));
+        Some(self.free_move(target))
     }
 
     fn free_move(&self, target: Isometry3<f64>) -> RobotCommand {

@@ -239,8 +239,8 @@ fn noise_alone_raises_no_stop() {
 fn too_few_markers_in_view_stop_and_re_register_when_back() {
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let mut scene = Scene::new(&mut rng, Isometry3::identity(), 1e9, 1.0);
-    // Two of five hidden leaves three: too few to re-register with a cross-check.
-    scene.hidden = vec![(3, 3.0, 4.0), (4, 3.2, 4.0)];
+    // Three of five hidden leaves two: the object is no longer watched.
+    scene.hidden = vec![(2, 3.0, 4.0), (3, 3.0, 4.0), (4, 3.2, 4.0)];
     let mut m = monitor();
     let events = scene.run(&mut rng, &mut m, 7.0);
     let lost = events
@@ -252,7 +252,7 @@ fn too_few_markers_in_view_stop_and_re_register_when_back() {
     let MonitorEvent::MarkersLost { ids, .. } = &lost.1 else {
         unreachable!()
     };
-    assert_eq!(ids, &vec![13, 14]);
+    assert_eq!(ids, &vec![12, 13, 14]);
     assert!(
         events
             .iter()
@@ -272,6 +272,40 @@ fn too_few_markers_in_view_stop_and_re_register_when_back() {
         "{error} vs {}",
         r.registration.expected_path_error_mm
     );
+}
+
+#[test]
+fn two_hidden_markers_keep_the_watch_and_the_re_registration_waits_for_four() {
+    let mut rng = ChaCha8Rng::seed_from_u64(29);
+    let motion_object = motion(&mut rng, 60.0, 10.0);
+    let mut scene = Scene::new(&mut rng, motion_object, 3.0, 2.0);
+    // Two markers hidden from before the motion until 7 s (the probe over the line's end, say).
+    scene.hidden = vec![(0, 2.0, 7.0), (4, 2.0, 7.0)];
+    let mut m = monitor();
+    m.set_path(scene.path_camera());
+    let events = scene.run(&mut rng, &mut m, 10.0);
+    assert!(
+        !events
+            .iter()
+            .any(|(_, e)| matches!(e, MonitorEvent::MarkersLost { .. })),
+        "{events:?}"
+    );
+    assert!(
+        events
+            .iter()
+            .any(|(_, e)| matches!(e, MonitorEvent::MotionDetected { .. }))
+    );
+    let (t, r) = reregistration(&events).expect("re-registered once four were back");
+    assert!(r.used_markers.len() >= 4, "{:?}", r.used_markers);
+    assert_eq!(m.markers_in_view(10.0), 5);
+    assert!(t > 7.0, "waited for a fourth marker, re-registered at {t}");
+    assert_eq!(r.registration.decision, Decision::Resume);
+    let error = path_error(
+        &r.registration.after_from_before,
+        &scene.true_after_from_before(),
+        &scene.path_camera(),
+    );
+    assert!(error < 1.5, "path error {error} mm");
 }
 
 #[test]
@@ -376,4 +410,43 @@ fn an_object_that_never_settles_aborts() {
         panic!("{events:?}")
     };
     assert!((t - d - 30.0).abs() < 0.1, "{t} {d}");
+}
+
+#[test]
+fn detections_without_ids_are_labelled_through_motions_and_occlusions() {
+    let mut rng = ChaCha8Rng::seed_from_u64(31);
+    let motion_object = motion(&mut rng, 90.0, 20.0);
+    let mut scene = Scene::new(&mut rng, motion_object, 3.0, 2.0);
+    // One marker hidden through the motion and beyond; another hidden briefly afterwards.
+    scene.hidden = vec![(1, 2.5, 8.0), (3, 8.5, 9.0)];
+    let mut m = monitor();
+    m.set_path(scene.path_camera());
+    let mut wrong = 0;
+    let mut reregistered = false;
+    // The first frame fixes which label each true marker gets.
+    let mut label_of = std::collections::HashMap::new();
+    for i in 0..(11.0 / FRAME_S) as usize {
+        let t = i as f64 * FRAME_S;
+        let mut frame = scene.frame(&mut rng, t);
+        // The detector's order says nothing about identity.
+        frame.reverse();
+        let positions: Vec<Point3<f64>> = frame.iter().map(|s| s.position_camera_mm).collect();
+        let labelled = m.label(&positions, t, 15.0);
+        for sample in &labelled {
+            let truth = frame
+                .iter()
+                .find(|s| s.position_camera_mm == sample.position_camera_mm)
+                .map(|s| s.id);
+            let expected = *label_of.entry(truth).or_insert(sample.id);
+            if expected != sample.id {
+                wrong += 1;
+            }
+        }
+        reregistered |= matches!(m.observe(&labelled, t), MonitorEvent::Reregistered(_));
+        if t > 9.5 {
+            assert_eq!(labelled.len(), 5, "every marker is labelled again at {t}");
+        }
+    }
+    assert!(reregistered);
+    assert_eq!(wrong, 0, "mislabelled detections");
 }
