@@ -10,6 +10,7 @@
 //! - [`image`], [`frame`]: the input (a u8 B-mode image plus its pose and bookkeeping);
 //! - [`geometry`], [`volume`]: the output lattice and the voxels on it;
 //! - [`io`]: PLUS sequences and configs, MetaImage/NRRD volumes, the PLUS transform repository;
+//! - [`compare`]: overlap-aware agreement of two volumes on a common grid (MAE, RMSE, NCC, coverage);
 //! - [`compound`]: the compounding engine ([`Compounder`], [`compound()`]), PLUS-exact, on the GPU
 //!   ([`gpu`], WGSL kernels of `marus-shaders`) or the CPU ([`cpu`], the kernels' rayon mirrors), with the
 //!   shared kernel structs in [`layout`] and the backend switch in [`backend`].
@@ -50,6 +51,7 @@
 //! `(nz, ny, nx)` u8 array plus origin/spacing; errors map from [`CompoundError`] once at the boundary.
 
 pub mod backend;
+pub mod compare;
 pub mod compound;
 pub mod cpu;
 pub mod frame;

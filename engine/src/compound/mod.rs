@@ -40,7 +40,9 @@ pub use config::{
 };
 pub use extent::plus_auto_geometry;
 pub use params::FrameSkip;
-pub use plus::plus_geometry;
+pub use plus::{
+    DEFAULT_HOLE_FILLING, DEFAULT_SPACING_MM, ReconstructionOverrides, plus_geometry, plus_reconstruction,
+};
 
 use crate::backend::{Backend, BackendInfo, Dispatch, FrameSlot, Kernels};
 use crate::frame::{SegmentId, TrackedFrame};

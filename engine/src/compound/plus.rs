@@ -153,3 +153,125 @@ pub fn plus_geometry(
         recompute_spacing_z: plus.recompute_output_spacing,
     })
 }
+
+/// Voxel spacing when neither an override nor a PLUS config gives one, mm (`marus compound`'s default).
+pub const DEFAULT_SPACING_MM: f64 = 0.5;
+
+/// The hole filling a bare "fill holes" switch asks for when the config lists no kernel: PLUS's
+/// documented default element (`STICK`, `StickLengthLimit = 9`, `NumberOfSticksToUse = 1`).
+pub const DEFAULT_HOLE_FILLING: HoleFillingElement = HoleFillingElement::Stick {
+    length_limit: 9,
+    sticks_to_use: 1,
+};
+
+/// What a user may override on top of a PLUS `VolumeReconstruction` element (the flags of
+/// `marus compound --config`, the keyword arguments of Python's `marus.compound_plus`).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ReconstructionOverrides {
+    /// Replaces `Interpolation`.
+    pub method: Option<Method>,
+    /// Replaces `CompoundingMode`.
+    pub compounding: Option<Compounding>,
+    /// Turns hole filling on; the config's kernels are used when it lists any, else
+    /// [`DEFAULT_HOLE_FILLING`].
+    pub fill_holes: bool,
+    /// Isotropic spacing replacing `OutputSpacing` (and `RecomputeOutputSpacing`), mm.
+    pub spacing_mm: Option<f64>,
+}
+
+/// The compounding parameters and output-geometry rule of a PLUS reconstruction element (or the
+/// defaults without one) with `overrides` applied, each overriding its PLUS counterpart. This is the
+/// one rule shared by `marus compound`, `marus live` and Python's `compound_plus`, so that they
+/// agree voxel for voxel.
+pub fn plus_reconstruction(
+    plus: Option<&PlusReconstructionConfig>,
+    overrides: &ReconstructionOverrides,
+) -> Result<(CompoundConfig, GeometrySpec), ConfigError> {
+    let mut config = match plus {
+        Some(r) => CompoundConfig::from_plus(r)?,
+        None => CompoundConfig::default(),
+    };
+    if let Some(method) = overrides.method {
+        config.method = method;
+    }
+    if let Some(compounding) = overrides.compounding {
+        config.compounding = compounding;
+    }
+    if overrides.fill_holes && config.hole_filling.is_empty() {
+        config.hole_filling = vec![DEFAULT_HOLE_FILLING];
+    }
+    config.validate()?;
+    let spec = match (plus, overrides.spacing_mm) {
+        (_, Some(s)) => GeometrySpec::Auto {
+            spacing_mm: [s; 3],
+            recompute_spacing_z: false,
+        },
+        (Some(r), None) => plus_geometry(r, false)?,
+        (None, None) => GeometrySpec::Auto {
+            spacing_mm: [DEFAULT_SPACING_MM; 3],
+            recompute_spacing_z: false,
+        },
+    };
+    Ok((config, spec))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn overrides_replace_their_plus_counterparts_and_defaults_fill_the_rest() {
+        let xml = br#"<PlusConfiguration version="2.1">
+  <VolumeReconstruction OutputSpacing="0.8 0.8 0.8" Interpolation="NEAREST_NEIGHBOR" CompoundingMode="MEAN" />
+</PlusConfiguration>"#;
+        let parsed = crate::io::parse_plus_config_from_bytes(
+            xml,
+            std::path::Path::new("test.xml"),
+            &crate::io::ReadLimits::default(),
+        )
+        .unwrap();
+        let plus = parsed.reconstruction.unwrap();
+        let (config, spec) = plus_reconstruction(Some(&plus), &ReconstructionOverrides::default()).unwrap();
+        assert_eq!(config, CompoundConfig::from_plus(&plus).unwrap());
+        assert_eq!(
+            spec,
+            GeometrySpec::Auto {
+                spacing_mm: [0.8; 3],
+                recompute_spacing_z: false
+            }
+        );
+        let overrides = ReconstructionOverrides {
+            method: Some(Method::Linear),
+            compounding: Some(Compounding::Maximum),
+            fill_holes: true,
+            spacing_mm: Some(1.5),
+        };
+        let (config, spec) = plus_reconstruction(Some(&plus), &overrides).unwrap();
+        assert_eq!(
+            (config.method, config.compounding, config.hole_filling),
+            (Method::Linear, Compounding::Maximum, vec![DEFAULT_HOLE_FILLING])
+        );
+        assert_eq!(
+            spec,
+            GeometrySpec::Auto {
+                spacing_mm: [1.5; 3],
+                recompute_spacing_z: false
+            }
+        );
+        let (config, spec) = plus_reconstruction(None, &ReconstructionOverrides::default()).unwrap();
+        assert_eq!(config, CompoundConfig::default());
+        assert_eq!(
+            spec,
+            GeometrySpec::Auto {
+                spacing_mm: [DEFAULT_SPACING_MM; 3],
+                recompute_spacing_z: false
+            }
+        );
+        let vnn_max = ReconstructionOverrides {
+            method: Some(Method::VoxelNearest),
+            compounding: Some(Compounding::Maximum),
+            ..ReconstructionOverrides::default()
+        };
+        assert!(plus_reconstruction(None, &vnn_max).is_err());
+    }
+}
