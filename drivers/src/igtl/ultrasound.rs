@@ -41,7 +41,9 @@ pub enum DeviceClock {
     #[default]
     Auto,
     /// The sender stamps with Unix time on a clock synchronised with this host's (PLUS Server and SUPRA
-    /// both do): `time_s = clock.now_s() - (unix_now - device_time)`.
+    /// both do): `time_s = device_time + (clock.now_s() - unix_now)`, the offset between the host's Unix
+    /// time and the system clock read once, at the first message (re-reading it per message would add the
+    /// scheduling jitter between the two reads to every frame).
     Unix,
     /// Only the sender's rate is trusted: the offset to the system clock is measured once, at the first
     /// message (`clock time of arrival - device time`), and kept.
@@ -58,6 +60,7 @@ pub const UNIX_AGREEMENT_S: f64 = 30.0;
 pub struct TimestampMapper {
     mode: DeviceClock,
     relative_offset_s: Option<f64>,
+    unix_offset_s: Option<f64>,
 }
 
 impl TimestampMapper {
@@ -66,6 +69,7 @@ impl TimestampMapper {
         Self {
             mode,
             relative_offset_s: None,
+            unix_offset_s: None,
         }
     }
 
@@ -96,7 +100,7 @@ impl TimestampMapper {
         match self.mode {
             DeviceClock::Arrival | DeviceClock::Auto => arrival_clock_s,
             _ if device.is_unset() => arrival_clock_s,
-            DeviceClock::Unix => clock_now_s - (unix_now_s - device_s),
+            DeviceClock::Unix => device_s + *self.unix_offset_s.get_or_insert(clock_now_s - unix_now_s),
             DeviceClock::Relative => {
                 device_s + *self.relative_offset_s.get_or_insert(arrival_clock_s - device_s)
             }
