@@ -470,16 +470,15 @@ impl Monitor {
             })
             .collect();
         let in_view = self.params.marker_ids.len() - missing.len();
-        let lost = match self.reference {
+        let lost = if self.reference.is_none() {
             // Without a reference every marker is needed (the reference takes them all).
-            None => !missing.is_empty(),
-            Some(_) => {
-                let end_marker_missing = !self.params.watch_all_markers
-                    && missing
-                        .iter()
-                        .any(|(id, _)| self.params.end_marker_ids.contains(id));
-                in_view < self.min_in_view() || end_marker_missing
-            }
+            !missing.is_empty()
+        } else {
+            let end_marker_missing = !self.params.watch_all_markers
+                && missing
+                    .iter()
+                    .any(|(id, _)| self.params.end_marker_ids.contains(id));
+            in_view < self.min_in_view() || end_marker_missing
         };
         if !lost {
             return None;
