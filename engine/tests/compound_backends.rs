@@ -134,7 +134,10 @@ fn dump(name: &str, a: &Volume, b: &Volume) -> String {
 }
 
 fn holes(states: &[u32]) -> usize {
-    states.iter().filter(|s| marus_engine::layout::state_acc(**s) == 0).count()
+    states
+        .iter()
+        .filter(|s| marus_engine::layout::state_acc(**s) == 0)
+        .count()
 }
 
 #[test]
@@ -271,7 +274,11 @@ fn cpu_and_gpu_agree_on_every_kernel() {
                 .max()
                 .unwrap_or(0);
             let name = format!("{method:?}-{compounding:?}-{fill_name}");
-            let where_dumped = if state_diffs != 0 || max_grey > 1 { dump(&name, &cpu, &gpu) } else { String::new() };
+            let where_dumped = if state_diffs != 0 || max_grey > 1 {
+                dump(&name, &cpu, &gpu)
+            } else {
+                String::new()
+            };
             assert!(
                 state_diffs == 0 && max_grey <= 1,
                 "{name}: {state_diffs} voxel states differ, max grey difference {max_grey}; volumes in {where_dumped}"
@@ -340,7 +347,12 @@ fn vnn_fills_a_sparse_sweep_where_pnn_leaves_holes_and_hole_filling_closes_them(
             p.z > 2.5 && p.z < 14.5 && p.x > 4.0 && p.x < 20.0 && p.y > 3.0 && p.y < 16.0
         })
         .collect();
-    let count = |states: &[u32]| inside.iter().filter(|&&i| marus_engine::layout::state_acc(states[i]) == 0).count();
+    let count = |states: &[u32]| {
+        inside
+            .iter()
+            .filter(|&&i| marus_engine::layout::state_acc(states[i]) == 0)
+            .count()
+    };
     for backend in backends("vnn_fills_a_sparse_sweep") {
         let pnn = CompoundConfig::default();
         let vnn = CompoundConfig {
