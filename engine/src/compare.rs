@@ -522,53 +522,58 @@ pub fn compare(
 impl Comparison {
     /// A plain-text table of the metrics, one `name value` row each (what the example scripts print).
     pub fn table(&self, first_name: &str, second_name: &str) -> String {
-        use std::fmt::Write as _;
-        let mut out = String::new();
         let g = &self.grid;
-        let _ = writeln!(
-            out,
-            "grid                      {}x{}x{} voxels of {:.3}x{:.3}x{:.3} mm",
-            g.dims[0], g.dims[1], g.dims[2], g.spacing_mm[0], g.spacing_mm[1], g.spacing_mm[2]
-        );
-        let _ = writeln!(
-            out,
-            "coverage {first_name:<16} {:.4} ({} voxels)",
-            self.coverage_first, self.covered_first
-        );
-        let _ = writeln!(
-            out,
-            "coverage {second_name:<16} {:.4} ({} voxels)",
-            self.coverage_second, self.covered_second
-        );
-        let _ = writeln!(out, "overlap                   {} voxels", self.overlap);
-        let _ = writeln!(out, "dice                      {:.4}", self.dice);
-        let _ = writeln!(out, "jaccard                   {:.4}", self.jaccard);
+        let mut rows: Vec<(String, String)> = vec![
+            (
+                "grid".into(),
+                format!(
+                    "{}x{}x{} voxels of {:.3}x{:.3}x{:.3} mm",
+                    g.dims[0], g.dims[1], g.dims[2], g.spacing_mm[0], g.spacing_mm[1], g.spacing_mm[2]
+                ),
+            ),
+            (
+                format!("coverage {first_name}"),
+                format!("{:.4} ({} voxels)", self.coverage_first, self.covered_first),
+            ),
+            (
+                format!("coverage {second_name}"),
+                format!("{:.4} ({} voxels)", self.coverage_second, self.covered_second),
+            ),
+            ("overlap".into(), format!("{} voxels", self.overlap)),
+            ("dice".into(), format!("{:.4}", self.dice)),
+            ("jaccard".into(), format!("{:.4}", self.jaccard)),
+        ];
         match &self.metrics {
-            None => {
-                let _ = writeln!(out, "(no overlap: no error metrics)");
-            }
+            None => rows.push(("error metrics".into(), "none (no overlap)".into())),
             Some(m) => {
-                let _ = writeln!(out, "mae                       {:.4}", m.mae);
-                let _ = writeln!(out, "rmse                      {:.4}", m.rmse);
-                let _ = writeln!(out, "bias ({first_name} - {second_name})  {:.4}", m.bias);
-                let _ = writeln!(out, "max |difference|          {:.4}", m.max_abs_difference);
-                let _ = match m.ncc {
-                    Some(ncc) => writeln!(out, "ncc                       {ncc:.6}"),
-                    None => writeln!(out, "ncc                       undefined (constant volume)"),
-                };
-                let _ = writeln!(
-                    out,
-                    "within +-{:<6} (overlap) {:.4}",
-                    self.tolerance, m.within_tolerance
-                );
+                rows.push(("mae".into(), format!("{:.4}", m.mae)));
+                rows.push(("rmse".into(), format!("{:.4}", m.rmse)));
+                rows.push((
+                    format!("bias ({first_name} - {second_name})"),
+                    format!("{:.4}", m.bias),
+                ));
+                rows.push(("max |difference|".into(), format!("{:.4}", m.max_abs_difference)));
+                rows.push((
+                    "ncc".into(),
+                    m.ncc.map_or_else(
+                        || "undefined (a constant volume)".into(),
+                        |ncc| format!("{ncc:.6}"),
+                    ),
+                ));
+                rows.push((
+                    format!("within +-{} (overlap)", self.tolerance),
+                    format!("{:.4}", m.within_tolerance),
+                ));
             }
         }
-        let _ = writeln!(
-            out,
-            "within +-{:<6} (all)     {:.4} of {} voxels",
-            self.tolerance, self.within_tolerance_all, self.inside_both
-        );
-        out
+        rows.push((
+            format!("within +-{} (all)", self.tolerance),
+            format!("{:.4} of {} voxels", self.within_tolerance_all, self.inside_both),
+        ));
+        let width = rows.iter().map(|(label, _)| label.len()).max().unwrap_or(0) + 2;
+        rows.iter()
+            .map(|(label, value)| format!("{label:<width$}{value}\n"))
+            .collect()
     }
 }
 
@@ -781,7 +786,7 @@ mod tests {
         assert_eq!((c.overlap, c.inside_both, c.covered_first), (0, 0, 0));
         assert!(c.metrics.is_none());
         assert_eq!((c.dice, c.within_tolerance_all), (0.0, 0.0));
-        assert!(c.table("a", "b").contains("no overlap"));
+        assert!(c.table("a", "b").contains("none (no overlap)"));
 
         let short = VolumeView {
             geometry: &a.geometry,

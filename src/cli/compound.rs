@@ -10,8 +10,8 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use marus_engine::compound::{
-    BackendChoice, CompoundConfig, Compounder, CompounderOptions, Compounding, GeometrySpec,
-    HoleFillingElement, Method, plus_auto_geometry, plus_geometry,
+    BackendChoice, CompoundConfig, Compounder, CompounderOptions, Compounding, GeometrySpec, Method,
+    ReconstructionOverrides, plus_auto_geometry, plus_reconstruction,
 };
 use marus_engine::io::{
     PlusConfig, ReadLimits, VolumeWriteOptions, frames_from_sequence, read_plus_config, read_sequence,
@@ -50,9 +50,6 @@ pub struct Args {
     pub backend: String,
 }
 
-/// Spacing when neither `--spacing` nor a config gives one, mm.
-const DEFAULT_SPACING_MM: f64 = 0.5;
-
 /// The compounding parameters and the output-geometry rule of a PLUS config and the flags (each flag
 /// overriding its PLUS counterpart). Shared with `marus live`.
 pub(crate) struct Reconstruction {
@@ -80,37 +77,22 @@ pub(crate) fn reconstruction(
         bail!("{}: no VolumeReconstruction element", path.display());
     }
 
-    let mut config = match reconstruction {
-        Some(r) => CompoundConfig::from_plus(r).with_context(|| format!("config {config_path:?}"))?,
-        None => CompoundConfig::default(),
+    // The override rule lives in the engine so that Python's `compound_plus` applies the same one.
+    let overrides = ReconstructionOverrides {
+        method: method
+            .map(|m| Method::parse(m).with_context(|| format!("--method {m:?}: expected pnn, linear or vnn")))
+            .transpose()?,
+        compounding: compounding
+            .map(|c| {
+                Compounding::parse(c)
+                    .with_context(|| format!("--compounding {c:?}: expected mean, max or latest"))
+            })
+            .transpose()?,
+        fill_holes,
+        spacing_mm: spacing,
     };
-    if let Some(m) = method {
-        config.method =
-            Method::parse(m).with_context(|| format!("--method {m:?}: expected pnn, linear or vnn"))?;
-    }
-    if let Some(c) = compounding {
-        config.compounding = Compounding::parse(c)
-            .with_context(|| format!("--compounding {c:?}: expected mean, max or latest"))?;
-    }
-    if fill_holes && config.hole_filling.is_empty() {
-        // PLUS's documented default element.
-        config.hole_filling = vec![HoleFillingElement::Stick {
-            length_limit: 9,
-            sticks_to_use: 1,
-        }];
-    }
-    config.validate()?;
-    let spec = match (reconstruction, spacing) {
-        (_, Some(s)) => GeometrySpec::Auto {
-            spacing_mm: [s; 3],
-            recompute_spacing_z: false,
-        },
-        (Some(r), None) => plus_geometry(r, false)?,
-        (None, None) => GeometrySpec::Auto {
-            spacing_mm: [DEFAULT_SPACING_MM; 3],
-            recompute_spacing_z: false,
-        },
-    };
+    let (config, spec) =
+        plus_reconstruction(reconstruction, &overrides).with_context(|| format!("config {config_path:?}"))?;
     Ok(Reconstruction { plus, config, spec })
 }
 

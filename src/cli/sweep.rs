@@ -101,7 +101,8 @@ fn run(scenario: Scenario, output: &Path, common: &CommonArgs) -> anyhow::Result
             ));
         }
     };
-    let (report, files) = run_twin_sweep(scenario, &options, output, &mut progress)?;
+    let sweep = run_twin_sweep(scenario, &options, output, &mut progress)?;
+    let (report, files) = (sweep.report, sweep.files);
     bar.finish_and_clear();
     print_summary(&report, &files, output);
     Ok(())

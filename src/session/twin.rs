@@ -98,6 +98,17 @@ impl Default for TwinOptions {
     }
 }
 
+/// What a twin sweep produced.
+#[derive(Debug)]
+pub struct TwinSweep {
+    /// The report (also written as `report.json`).
+    pub report: SweepReport,
+    /// The files written.
+    pub files: SweepFiles,
+    /// The twin's ground truth, for checks after the run.
+    pub truth: SimHandle,
+}
+
 /// The files a sweep leaves.
 #[derive(Debug, Clone)]
 pub struct SweepFiles {
@@ -166,7 +177,7 @@ pub fn run_twin_sweep(
     options: &TwinOptions,
     out_dir: &Path,
     progress: &mut dyn FnMut(&SweepController, f64),
-) -> Result<(SweepReport, SweepFiles), SessionError> {
+) -> Result<TwinSweep, SessionError> {
     let output = |name: &str| out_dir.join(name);
     std::fs::create_dir_all(out_dir).map_err(|e| SessionError::Output {
         path: out_dir.to_path_buf(),
@@ -187,8 +198,11 @@ pub fn run_twin_sweep(
     let config = ControllerConfig {
         sweep_speed_mm_s: sweep_speed,
         contact_force_n: sweep_force,
+        // The controller keeps its own (patient-safe) force and speed caps; where the arm can reach is
+        // the twin's.
         safety: marus_drivers::SafetyLimits {
-            ..options.sim.robot.limits.clone()
+            workspace: options.sim.robot.limits.workspace,
+            ..ControllerConfig::default().safety
         },
         ..ControllerConfig::default()
     };
@@ -306,14 +320,15 @@ pub fn run_twin_sweep(
         path: report_html.clone(),
         message: e,
     })?;
-    Ok((
-        sweep_report,
-        SweepFiles {
+    Ok(TwinSweep {
+        report: sweep_report,
+        files: SweepFiles {
             volume: volume_path,
             volume_uncompensated: uncompensated_path,
             recording,
             report_json,
             report_html,
         },
-    ))
+        truth: handle,
+    })
 }

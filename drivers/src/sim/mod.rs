@@ -99,6 +99,20 @@ pub struct MarkerOptions {
     pub report_ids: bool,
     /// Sets waiting to be polled beyond this count are dropped (and counted).
     pub max_pending: usize,
+    /// Scripted occlusions (a hand over the markers, something in front of the camera), on top of the
+    /// probe and arm hiding markers by geometry.
+    pub occlusions: Vec<MarkerOcclusion>,
+}
+
+/// Markers hidden from the camera during a time window.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MarkerOcclusion {
+    /// Scenario indices of the hidden markers.
+    pub markers: Vec<usize>,
+    /// Start of the window, s.
+    pub from_s: f64,
+    /// End of the window (exclusive), s.
+    pub to_s: f64,
 }
 
 impl Default for MarkerOptions {
@@ -109,6 +123,7 @@ impl Default for MarkerOptions {
             ir_rate_hz: 5,
             report_ids: false,
             max_pending: 1800,
+            occlusions: Vec::new(),
         }
     }
 }

@@ -480,7 +480,14 @@ impl SimWorld {
         scene
             .markers
             .iter()
-            .map(|m| {
+            .enumerate()
+            .map(|(index, m)| {
+                let occluded = self.options.markers.occlusions.iter().any(|o| {
+                    o.markers.contains(&index) && snapshot.time_s >= o.from_s && snapshot.time_s < o.to_s
+                });
+                if occluded {
+                    return false;
+                }
                 let centre = scene.camera_from_object * m.centre_mm;
                 self.intrinsics
                     .project(&centre)
