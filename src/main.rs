@@ -30,6 +30,8 @@ enum Command {
     Demo(cli::sweep::DemoArgs),
     /// Compound a live PLUS Server / SUPRA OpenIGTLink stream; optionally serve it to 3D Slicer.
     Live(cli::live::Args),
+    /// Run one of the paper's experiments on the digital twin (`motion`: Sec. III-B).
+    Experiment(cli::experiment::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -42,5 +44,6 @@ fn main() -> anyhow::Result<()> {
         Command::Sweep(args) => cli::sweep::run_sweep(&args),
         Command::Demo(args) => cli::sweep::run_demo(&args),
         Command::Live(args) => cli::live::run(&args),
+        Command::Experiment(args) => cli::experiment::run(&args),
     }
 }

@@ -2,6 +2,7 @@
 
 pub mod calibrate;
 pub mod compound;
+pub mod experiment;
 pub mod live;
 pub mod plan;
 pub mod register;
