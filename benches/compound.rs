@@ -1,4 +1,4 @@
-//! Compounding throughput on PLUS's SpinePhantom sequence (21 frames of 820x616): frames/s for each
+//! Compounding throughput on the `SpinePhantom` sequence of PLUS (21 frames of 820 x 616 px): frames/s for each
 //! method at 0.5 mm and 0.2 mm on the CPU and GPU backends, and the streaming `add_frame` rate.
 //!
 //! `compound/*`: re-compounding the 21 kept frames (a segment-correction replay: no uploads).
@@ -16,7 +16,7 @@ use marus_engine::compound::{
     BackendChoice, CompoundConfig, Compounder, CompounderOptions, Method, plus_auto_geometry,
 };
 use marus_engine::io::{ReadLimits, frames_from_sequence, read_plus_config, read_sequence};
-use nalgebra::{Isometry3, Translation3};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 
 fn spine_frames() -> Vec<TrackedFrame> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/plus");
@@ -87,7 +87,10 @@ fn bench(c: &mut Criterion) {
                         let shift = if toggle { 1e-3 } else { 0.0 };
                         comp.set_segment_correction(
                             0,
-                            Isometry3::from_parts(Translation3::new(shift, 0.0, 0.0), Default::default()),
+                            Isometry3::from_parts(
+                                Translation3::new(shift, 0.0, 0.0),
+                                UnitQuaternion::identity(),
+                            ),
                         );
                         comp.finish().unwrap();
                     });

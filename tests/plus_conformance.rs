@@ -7,7 +7,7 @@
 //! What each case exercises:
 //! - `SpinePhantom_NN_MEAN` -> `NNMEAN`: nearest-neighbour splat, MEAN with PLUS's per-step integer
 //!   truncation (order dependent: reproduced by the per-voxel leader gather), full-image clip rectangle,
-//!   STICK hole filling (StickLengthLimit 9, 1 stick) reading the accumulation buffer.
+//!   STICK hole filling (`StickLengthLimit` 9, 1 stick) reading the accumulation buffer.
 //! - `SpinePhantom_LN_MAXI` -> `LNMAXI`: trilinear splat in PLUS's fixed point (weights >= 1/8 only),
 //!   MAXIMUM, no hole filling.
 //! - `SonixRP_TRUS_D70mm_NN_LATE` -> `NNLATE`: clip rectangle (192,16)+(420,580) that shrinks the

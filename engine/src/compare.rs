@@ -571,9 +571,12 @@ impl Comparison {
             format!("{:.4} of {} voxels", self.within_tolerance_all, self.inside_both),
         ));
         let width = rows.iter().map(|(label, _)| label.len()).max().unwrap_or(0) + 2;
-        rows.iter()
-            .map(|(label, value)| format!("{label:<width$}{value}\n"))
-            .collect()
+        rows.iter().fold(String::new(), |mut out, (label, value)| {
+            use std::fmt::Write as _;
+            // Writing into a String cannot fail.
+            let _ = writeln!(out, "{label:<width$}{value}");
+            out
+        })
     }
 }
 

@@ -754,9 +754,11 @@ impl SweepController {
     // Robot
 
     fn on_tick(&mut self, now_s: f64, out: &mut Vec<Command>) {
-        if self.phase == Phase::Halted(HaltCause::MarkersLost)
-            && let Some(record) = self.log.motions.last()
-            && now_s - record.detected_s > self.config.blind_abort_s
+        // Halted for whatever cause (a motion that carried the markers out of view included): markers
+        // out of sight for too long end the sweep instead of waiting for ever.
+        if matches!(self.phase, Phase::Halted(_))
+            && let Some(&MonitorState::Lost { since_s, .. }) = self.monitor.as_ref().map(Monitor::state)
+            && now_s - since_s > self.config.blind_abort_s
         {
             let reason = format!("too few markers in view for {:.0} s", self.config.blind_abort_s);
             self.abort(reason, now_s, out);

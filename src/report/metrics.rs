@@ -205,19 +205,20 @@ pub fn measure_vessel(
             .try_normalize(1e-9)
             .unwrap_or_else(|| tangent.cross(&Vector3::y()).normalize());
         let v = tangent.cross(&u);
-        let local: Vec<f64> = match evaluate_at {
-            Some(arcs) => arcs
-                .iter()
+        let local: Vec<f64> = if let Some(arcs) = evaluate_at {
+            arcs.iter()
                 .map(|s| s - s_base)
                 .filter(|s| (0.0..length).contains(s))
-                .collect(),
-            None => {
-                let first = (s_base / search.step_mm).ceil() * search.step_mm - s_base;
-                (0..)
-                    .map(|i| first + f64::from(i) * search.step_mm)
-                    .take_while(|s| *s <= length)
-                    .collect()
-            }
+                .collect()
+        } else {
+            // Sections every step_mm of the whole centre line, wherever this piece starts.
+            let first = (s_base / search.step_mm).ceil() * search.step_mm - s_base;
+            let count = if first <= length {
+                ((length - first) / search.step_mm).floor() as usize + 1
+            } else {
+                0
+            };
+            (0..count).map(|i| first + i as f64 * search.step_mm).collect()
         };
         for s in local {
             let centre = a + tangent * s;

@@ -1,0 +1,177 @@
+//! End-to-end tests of `marus compound`: the binary on PLUS's own regression case (the shared
+//! `SpinePhantom` sequence and config, compared with PLUS's output volume), flags overriding the config,
+//! NRRD output, and bad input (clear errors naming the problem, no panic).
+
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use marus_engine::io::{ReadLimits, read_volume};
+
+fn shared(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/plus")
+        .join(rel)
+}
+
+fn marus(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_marus"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn path(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+const SEQUENCE: &str = "SpinePhantomFreehand.igs.mha";
+const NN_MEAN: &str = "config/PlusDeviceSet_VolumeReconstructionOnly_SpinePhantom_NN_MEAN.xml";
+
+#[test]
+fn compound_reproduces_plus_on_its_regression_case() {
+    let dir = tempfile::tempdir().unwrap();
+    let output = dir.path().join("nnmean.mha");
+    let out = marus(&[
+        "compound",
+        "--input",
+        path(&shared(SEQUENCE)),
+        "--config",
+        path(&shared(NN_MEAN)),
+        "--output",
+        path(&output),
+        "--backend",
+        "cpu",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let got = read_volume(&output, &ReadLimits::default()).unwrap();
+    let want = read_volume(
+        &shared("reference/VolumeReconstructorTestNNMEANvolumeRef.mha"),
+        &ReadLimits::default(),
+    )
+    .unwrap();
+    assert_eq!(got.geometry.dims, want.geometry.dims);
+    assert!((got.geometry.origin_mm - want.geometry.origin_mm).amax() < 1e-3);
+    assert!((got.geometry.spacing_mm - want.geometry.spacing_mm).amax() < 1e-9);
+    let within = got
+        .voxels
+        .iter()
+        .zip(&want.voxels)
+        .filter(|(a, b)| a.abs_diff(**b) <= 2)
+        .count();
+    let fraction = within as f64 / want.voxels.len() as f64;
+    assert!(
+        fraction >= 0.99,
+        "only {:.3}% of voxels within +-2 grey levels of PLUS's volume",
+        100.0 * fraction
+    );
+    // The CLI says which backend and adapter it used.
+    let said = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(said.to_lowercase().contains("cpu"), "{said}");
+}
+
+#[test]
+fn flags_override_the_config_and_nrrd_is_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let pnn = dir.path().join("pnn.nrrd");
+    let vnn = dir.path().join("vnn.nrrd");
+    for (method, output) in [("pnn", &pnn), ("vnn", &vnn)] {
+        let out = marus(&[
+            "compound",
+            "--input",
+            path(&shared(SEQUENCE)),
+            "--config",
+            path(&shared(NN_MEAN)),
+            "--output",
+            path(output),
+            "--spacing",
+            "0.8",
+            "--method",
+            method,
+            "--backend",
+            "cpu",
+        ]);
+        assert!(
+            out.status.success(),
+            "{method}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let pnn = read_volume(&pnn, &ReadLimits::default()).unwrap();
+    let vnn = read_volume(&vnn, &ReadLimits::default()).unwrap();
+    // --spacing replaces the config's 0.5 mm on every axis.
+    for volume in [&pnn, &vnn] {
+        assert!((volume.geometry.spacing_mm.map(|s| (s - 0.8).abs())).amax() < 1e-9);
+    }
+    assert_eq!(pnn.geometry.dims, vnn.geometry.dims);
+    // The SpinePhantom sweep is sparse at 0.8 mm: PNN without hole filling leaves gaps between the
+    // frames that VNN's gather fills, so VNN has clearly more non-zero voxels.
+    let nonzero = |v: &marus_engine::Volume| v.voxels.iter().filter(|x| **x > 0).count();
+    let (n_pnn, n_vnn) = (nonzero(&pnn), nonzero(&vnn));
+    assert!(
+        n_vnn as f64 > 1.2 * n_pnn as f64,
+        "vnn {n_vnn} vs pnn {n_pnn} non-zero voxels"
+    );
+}
+
+#[test]
+fn bad_input_gives_a_clear_error_and_no_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    let output = dir.path().join("out.mha");
+    let missing = dir.path().join("no-such-sequence.igs.mha");
+    let truncated = dir.path().join("truncated.igs.mha");
+    let bytes = std::fs::read(shared(SEQUENCE)).unwrap();
+    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
+
+    let sequence = shared(SEQUENCE);
+    let cases: [(Vec<&str>, &str); 4] = [
+        (
+            vec!["--input", path(&missing), "--output", path(&output)],
+            "no-such-sequence.igs.mha",
+        ),
+        (
+            vec!["--input", path(&truncated), "--output", path(&output)],
+            "truncated.igs.mha",
+        ),
+        (
+            vec![
+                "--input",
+                path(&sequence),
+                "--output",
+                path(&output),
+                "--method",
+                "cubic",
+            ],
+            "--method",
+        ),
+        (
+            vec![
+                "--input",
+                path(&sequence),
+                "--output",
+                path(&output),
+                "--backend",
+                "tpu",
+            ],
+            "--backend",
+        ),
+    ];
+    for (args, named) in cases {
+        let mut full = vec!["compound"];
+        full.extend(args);
+        let out = marus(&full);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{full:?} succeeded");
+        assert!(
+            stderr.contains(named),
+            "{full:?}: the error does not name {named:?}: {stderr}"
+        );
+        assert!(!stderr.contains("panicked"), "{full:?} panicked: {stderr}");
+        assert!(!output.exists(), "{full:?} wrote an output");
+    }
+}

@@ -1,0 +1,263 @@
+//! End-to-end sweeps on the digital twin (issue 4): no motion, a translation, a rotation, a motion too
+//! large to resume, and markers hidden from the camera. Each runs the whole system (planning from the
+//! rendered camera frame, force-controlled sweep, live compounding, motion monitor, re-registration,
+//! step-wise compounding) and checks measured errors against the ground truth of the twin.
+//!
+//! The compounding backend is the CPU one here (the same kernels as the GPU's, tested for parity in
+//! `engine/tests/compound_backends.rs`), so the five sweeps stay within a few minutes.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use marus::report::SweepReport;
+use marus::session::twin::{TwinOptions, TwinSweep, run_twin_sweep};
+use marus_drivers::sim::scenario::MotionSpec;
+use marus_drivers::sim::{MarkerOcclusion, Scenario};
+use marus_engine::Volume;
+use marus_engine::compound::{BackendChoice, CompoundConfig, CompounderOptions, GeometrySpec, compound};
+use marus_engine::io::{ReadLimits, frames_from_sequence, read_sequence, read_volume};
+
+fn options() -> TwinOptions {
+    TwinOptions {
+        backend: BackendChoice::Cpu,
+        ..TwinOptions::default()
+    }
+}
+
+/// The issue's example scenario with its motion replaced.
+fn scenario(motions: Vec<MotionSpec>) -> Scenario {
+    Scenario {
+        motions,
+        ..Scenario::default()
+    }
+}
+
+fn run(name: &str, scenario: Scenario, options: &TwinOptions) -> (TwinSweep, tempfile::TempDir) {
+    let dir = tempfile::Builder::new()
+        .prefix(&format!("marus-{name}-"))
+        .tempdir()
+        .unwrap();
+    let sweep = run_twin_sweep(scenario, options, dir.path(), &mut |_, _| {}).expect("the sweep runs");
+    eprintln!("{name}: {}", serde_json::to_string(&sweep.report).unwrap());
+    (sweep, dir)
+}
+
+/// The checks every completed sweep must pass: a continuous vessel within 1.5 mm of the truth, and a
+/// recording that `marus compound`'s code path reads and compounds into the same vessel.
+fn assert_completed_sweep(report: &SweepReport, sweep: &TwinSweep, segments: u32) {
+    assert_eq!(report.outcome, "done", "{:?}", report.abort_reason);
+    assert_eq!(report.segments, segments);
+    let v = &report.vessel_centerline_error_mm;
+    let compensated = v.compensated.expect("compensated vessel measured");
+    assert!(
+        compensated < 1.5,
+        "vessel centre line error {compensated:.2} mm (bound 1.5 mm)"
+    );
+    let within = v.compensated_fraction_within_1_5_mm.unwrap();
+    assert!(within >= 0.95, "only {within:.2} of the sections within 1.5 mm");
+    assert!(
+        v.compensated_sections >= 200,
+        "{} sections imaged",
+        v.compensated_sections
+    );
+    // Continuous: no jump of the lumen between consecutive 1 mm sections larger than 3 mm.
+    let jump = v.compensated_max_jump_mm.unwrap();
+    assert!(jump < 3.0, "the vessel breaks: {jump:.1} mm jump");
+    // The paper's Fig. 5 figures to beat: 2.5 +- 1.8 mm computed, 2.0 +- 1.9 mm executed.
+    let t = &report.trajectory_error_mm;
+    assert!(
+        t.computed.mean < 1.5 && t.executed.mean < 1.5,
+        "trajectory errors {t:?}"
+    );
+
+    // Nothing recorded is lost: every frame is in the recording, and its corrected poses compound.
+    let recording = sweep.files.recording.as_ref().expect("recording written");
+    let sequence = read_sequence(recording, &ReadLimits::default()).unwrap();
+    assert_eq!(sequence.frames.len(), report.frames);
+    let frames = frames_from_sequence(&sequence, None, "ImageToReference").unwrap();
+    let usable = frames.iter().filter(|f| f.valid).count();
+    assert_eq!(
+        usable, report.frames_compounded,
+        "the compounded frames are the OK ones"
+    );
+    let offline = compound(
+        &frames,
+        &GeometrySpec::Auto {
+            spacing_mm: [0.5; 3],
+            recompute_spacing_z: false,
+        },
+        &CompoundConfig::default(),
+        &CompounderOptions {
+            backend: BackendChoice::Cpu,
+            ..CompounderOptions::default()
+        },
+        |_, _| {},
+    )
+    .unwrap();
+    let vessels = sweep.truth.vessels_object();
+    let measured = marus::report::metrics::measure_vessel(
+        &marus::report::metrics::Imaged {
+            volume: &offline.volume,
+            coverage: Some(&offline.accumulation),
+        },
+        &vessels[0].centerline_mm,
+        vessels[0].radius_mm,
+        &marus::report::metrics::VesselSearch::default(),
+        None,
+    );
+    assert!(
+        (measured.mean_error_mm - compensated).abs() < 0.3,
+        "offline compounding of the recording: {:.2} mm vs live {compensated:.2} mm",
+        measured.mean_error_mm
+    );
+    let live: Volume = read_volume(sweep.files.volume.as_ref().unwrap(), &ReadLimits::default()).unwrap();
+    assert!(live.voxels.iter().any(|v| *v > 0));
+}
+
+/// Without compensation the vessel is visibly broken: most imaged sections are off or missing.
+fn assert_uncompensated_broken(report: &SweepReport) {
+    let v = &report.vessel_centerline_error_mm;
+    let mean = v.uncompensated.unwrap();
+    let within = v.uncompensated_fraction_within_1_5_mm.unwrap();
+    assert!(
+        mean > 3.0 && within < 0.8,
+        "uncompensated vessel not broken: mean {mean:.2} mm, {within:.2} within"
+    );
+    assert!(v.uncompensated_max_jump_mm.unwrap() > 5.0);
+}
+
+#[test]
+fn sweep_without_motion() {
+    let (sweep, _dir) = run("still", scenario(Vec::new()), &options());
+    let report = &sweep.report;
+    assert_completed_sweep(report, &sweep, 1);
+    assert!(report.motions.is_empty());
+    // Without motion both volumes are the same frames in the same place.
+    let v = &report.vessel_centerline_error_mm;
+    assert!((v.compensated.unwrap() - v.uncompensated.unwrap()).abs() < 0.3);
+}
+
+#[test]
+fn sweep_with_a_translation() {
+    let motion = MotionSpec {
+        at_progress: 0.4,
+        translate_mm: [0.0, 80.0, 0.0],
+        duration_s: 2.0,
+        ..MotionSpec::default()
+    };
+    let (sweep, _dir) = run("translation", scenario(vec![motion]), &options());
+    let report = &sweep.report;
+    assert_completed_sweep(report, &sweep, 2);
+    assert_eq!(report.motions.len(), 1);
+    let m = &report.motions[0];
+    assert_eq!(m.decision, Some("resume"));
+    // Detected while moving (the motion lasts 2 s) and stopped quickly.
+    assert!(
+        m.detection_latency_ms < 1000.0,
+        "detected {:.0} ms after the onset",
+        m.detection_latency_ms
+    );
+    assert!(m.stop_latency_ms.unwrap() < 1500.0);
+    assert!(m.e_mc_mm.unwrap() < 10.0);
+    // The paper's 3.1 +- 1.0 mm to beat; target under 1.5 mm on the sweep path.
+    assert!(m.path_error_mm.unwrap() < 1.5, "path error {:?}", m.path_error_mm);
+    assert_uncompensated_broken(report);
+}
+
+#[test]
+fn sweep_with_a_rotation() {
+    let motion = MotionSpec {
+        at_progress: 0.5,
+        rotate_axis: [0.0, 0.0, 1.0],
+        rotate_deg: 25.0,
+        about_mm: [-40.0, 0.0, 0.0],
+        duration_s: 2.5,
+        ..MotionSpec::default()
+    };
+    let (sweep, _dir) = run("rotation", scenario(vec![motion]), &options());
+    let report = &sweep.report;
+    assert_completed_sweep(report, &sweep, 2);
+    let m = &report.motions[0];
+    assert_eq!(m.decision, Some("resume"));
+    assert!(m.path_error_mm.unwrap() < 1.5, "path error {:?}", m.path_error_mm);
+    assert_uncompensated_broken(report);
+}
+
+#[test]
+fn motion_too_large_to_resume_aborts_and_keeps_everything() {
+    // The camera sits above the near half of the block's range; a 330 mm push along the block (still
+    // within the robot's reach) carries four of the five markers out of its view for good.
+    let motion = MotionSpec {
+        at_progress: 0.4,
+        translate_mm: [330.0, 0.0, 0.0],
+        duration_s: 3.0,
+        ..MotionSpec::default()
+    };
+    let mut scenario = scenario(vec![motion]);
+    scenario.camera.position_mm = [450.0, 0.0, 800.0];
+    let (sweep, dir) = run("too-large", scenario, &options());
+    let report = &sweep.report;
+    assert_eq!(report.outcome, "aborted");
+    let reason = report.abort_reason.as_deref().unwrap();
+    assert!(reason.contains("markers"), "{reason}");
+    // The part swept before the motion is compounded and written, the recording holds every frame.
+    assert!(
+        report.frames_compounded > 300,
+        "{} frames compounded",
+        report.frames_compounded
+    );
+    let volume = read_volume(&dir.path().join("volume.mha"), &ReadLimits::default()).unwrap();
+    assert!(volume.voxels.iter().filter(|v| **v > 0).count() > 10_000);
+    let sequence = read_sequence(&dir.path().join("recording.igs.mha"), &ReadLimits::default()).unwrap();
+    assert_eq!(sequence.frames.len(), report.frames);
+    assert!(dir.path().join("report.json").exists() && dir.path().join("report.html").exists());
+    assert!(
+        !dir.path().join("recording.partial").exists(),
+        "the journal was turned into the recording"
+    );
+    // The robot stopped within the motion and never moved towards the vanished object.
+    let m = &report.motions[0];
+    assert!(m.stop_latency_ms.unwrap() < 1500.0);
+}
+
+#[test]
+fn hidden_markers_stop_the_robot_until_they_are_seen_again() {
+    // Three of the five markers covered for 2.5 s in the middle of the sweep (a hand over them): two
+    // left in view cannot watch the object.
+    let mut options = options();
+    options.sim.markers.occlusions = vec![MarkerOcclusion {
+        markers: vec![2, 3, 4],
+        from_s: 20.0,
+        to_s: 22.5,
+    }];
+    let (sweep, _dir) = run("occluded", scenario(Vec::new()), &options);
+    let report = &sweep.report;
+    assert_completed_sweep(report, &sweep, 2);
+    let m = &report.motions[0];
+    assert_eq!(m.cause, "markers_lost");
+    assert!(
+        m.detected_s >= 20.0 && m.detected_s < 21.0,
+        "lost at {:.2} s",
+        m.detected_s
+    );
+    let halted = m.halted_s.unwrap();
+    let reregistered = report
+        .timeline
+        .iter()
+        .find(|(t, note)| *t > halted && note.contains("re-registered"))
+        .map(|(t, _)| *t)
+        .expect("re-registered after the markers came back");
+    assert!(reregistered > 22.5);
+    // No motion while blind: the probe stood still from the halt until the markers were back.
+    let still = sweep.truth.base_from_probe_at(halted).translation.vector;
+    let mut t = halted;
+    while t < 22.5 {
+        let drift = (sweep.truth.base_from_probe_at(t).translation.vector - still).norm();
+        assert!(
+            drift < 0.5,
+            "the probe moved {drift:.2} mm at {t:.2} s while blind"
+        );
+        t += 0.05;
+    }
+    // Nothing moved, so the re-registration is the identity within the noise.
+    assert!(m.path_error_mm.unwrap() < 1.0, "{:?}", m.path_error_mm);
+}
