@@ -4,6 +4,7 @@
 
 pub mod device;
 pub mod igtl;
+pub mod replay;
 pub mod ros;
 pub mod sim;
 

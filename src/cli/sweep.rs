@@ -1,10 +1,14 @@
 //! `marus sweep --scenario FILE.toml --output DIR` and `marus demo --output DIR`: the whole motion-aware
-//! sweep on the digital twin, with a progress display, leaving the volumes, the recording and the report.
+//! sweep on the digital twin, with a progress display, leaving the volumes, the recording and the report
+//! (and what a replay needs: `robot.jsonl`, `markers.jsonl`, `camera/`, `replay.toml`).
+//! `marus sweep --config SYSTEM.toml --output DIR`: the same sweep on the devices the file names per role
+//! (replay, the real robot, probe and camera, or the twin); see `docs/SYSTEM.example.toml`.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
 use indicatif::{ProgressBar, ProgressStyle};
+use marus::session::system::{RunOverrides, run_system};
 use marus::session::twin::{TwinOptions, run_twin_sweep};
 use marus_drivers::sim::Scenario;
 use marus_engine::compound::{BackendChoice, Method};
@@ -12,27 +16,32 @@ use marus_engine::compound::{BackendChoice, Method};
 /// Options shared by `sweep` and `demo`.
 #[derive(clap::Args, Debug)]
 pub struct CommonArgs {
-    /// Voxel spacing of the volumes, mm.
-    #[arg(long, default_value_t = 0.5)]
-    pub spacing: f64,
-    /// pnn | linear | vnn
-    #[arg(long, default_value = "pnn")]
-    pub method: String,
-    /// auto | gpu | cpu
-    #[arg(long, default_value = "auto")]
-    pub backend: String,
+    /// Voxel spacing of the volumes, mm [default: 0.5; with --config: the file's `run.spacing_mm`].
+    #[arg(long)]
+    pub spacing: Option<f64>,
+    /// pnn | linear | vnn [default: pnn; with --config: the file's `run.method`]
+    #[arg(long)]
+    pub method: Option<String>,
+    /// auto | gpu | cpu [default: auto; with --config: the file's `run.backend`]
+    #[arg(long)]
+    pub backend: Option<String>,
     /// No progress display.
     #[arg(long)]
     pub quiet: bool,
 }
 
-/// `marus sweep --scenario FILE.toml --output DIR`
+/// `marus sweep --scenario FILE.toml --output DIR` or `marus sweep --config SYSTEM.toml --output DIR`
 #[derive(clap::Args, Debug)]
 pub struct SweepArgs {
-    /// Scenario file (TOML; see the README for the schema).
+    /// Scenario file of the digital twin (TOML; see the README for the schema).
+    #[arg(long, required_unless_present = "config", conflicts_with = "config")]
+    pub scenario: Option<PathBuf>,
+    /// System file: the device of each role (sim, replay or real) and the sweep settings
+    /// (docs/SYSTEM.example.toml); a sweep folder's `replay.toml` re-runs that sweep offline.
     #[arg(long)]
-    pub scenario: PathBuf,
-    /// Output folder (volume.mha, volume_uncompensated.mha, recording.igs.mha, report.json, report.html).
+    pub config: Option<PathBuf>,
+    /// Output folder (`volume.mha`, `volume_uncompensated.mha`, `recording.igs.mha`, `report.json`,
+    /// `report.html`, and the replay inputs `robot.jsonl`, `markers.jsonl`, `camera/`, `replay.toml`).
     #[arg(long)]
     pub output: PathBuf,
     /// Shared options.
@@ -43,7 +52,8 @@ pub struct SweepArgs {
 /// `marus demo --output DIR`
 #[derive(clap::Args, Debug)]
 pub struct DemoArgs {
-    /// Output folder (volume.mha, volume_uncompensated.mha, recording.igs.mha, report.json, report.html).
+    /// Output folder (`volume.mha`, `volume_uncompensated.mha`, `recording.igs.mha`, `report.json`,
+    /// `report.html`, and the replay inputs).
     #[arg(long, default_value = "marus-demo")]
     pub output: PathBuf,
     /// Shared options.
@@ -52,34 +62,56 @@ pub struct DemoArgs {
 }
 
 pub fn run_sweep(args: &SweepArgs) -> anyhow::Result<()> {
-    let scenario = Scenario::from_file(&args.scenario)?;
-    run(scenario, &args.output, &args.common)
+    match (&args.scenario, &args.config) {
+        (_, Some(config)) => run_configured(config, &args.output, &args.common),
+        (Some(scenario), None) => run(Scenario::from_file(scenario)?, &args.output, &args.common),
+        (None, None) => anyhow::bail!("give --scenario FILE.toml or --config SYSTEM.toml"),
+    }
 }
 
 pub fn run_demo(args: &DemoArgs) -> anyhow::Result<()> {
     run(Scenario::builtin_demo(), &args.output, &args.common)
 }
 
-fn twin_options(common: &CommonArgs) -> anyhow::Result<TwinOptions> {
-    let method = Method::parse(&common.method)
-        .with_context(|| format!("unknown --method '{}': use pnn, linear or vnn", common.method))?;
-    let backend = BackendChoice::parse(&common.backend)
-        .with_context(|| format!("unknown --backend '{}': use auto, gpu or cpu", common.backend))?;
-    anyhow::ensure!(
-        common.spacing.is_finite() && common.spacing >= 0.1,
-        "--spacing must be at least 0.1 mm, got {}",
-        common.spacing
-    );
-    Ok(TwinOptions {
+/// The command line's spacing, method and backend, checked (`None` where not given).
+fn overrides(common: &CommonArgs) -> anyhow::Result<RunOverrides> {
+    let method = common
+        .method
+        .as_deref()
+        .map(|m| Method::parse(m).with_context(|| format!("unknown --method '{m}': use pnn, linear or vnn")))
+        .transpose()?;
+    let backend = common
+        .backend
+        .as_deref()
+        .map(|b| {
+            BackendChoice::parse(b).with_context(|| format!("unknown --backend '{b}': use auto, gpu or cpu"))
+        })
+        .transpose()?;
+    if let Some(spacing) = common.spacing {
+        anyhow::ensure!(
+            spacing.is_finite() && spacing >= 0.1,
+            "--spacing must be at least 0.1 mm, got {spacing}"
+        );
+    }
+    Ok(RunOverrides {
         spacing_mm: common.spacing,
         method,
         backend,
-        ..TwinOptions::default()
     })
 }
 
-fn run(scenario: Scenario, output: &Path, common: &CommonArgs) -> anyhow::Result<()> {
-    let options = twin_options(common)?;
+fn twin_options(common: &CommonArgs) -> anyhow::Result<TwinOptions> {
+    let given = overrides(common)?;
+    let defaults = TwinOptions::default();
+    Ok(TwinOptions {
+        spacing_mm: given.spacing_mm.unwrap_or(defaults.spacing_mm),
+        method: given.method.unwrap_or(defaults.method),
+        backend: given.backend.unwrap_or(defaults.backend),
+        ..defaults
+    })
+}
+
+fn progress_bar(common: &CommonArgs) -> ProgressBar {
     let bar = if common.quiet {
         ProgressBar::hidden()
     } else {
@@ -89,8 +121,34 @@ fn run(scenario: Scenario, output: &Path, common: &CommonArgs) -> anyhow::Result
         ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {percent:>3}% {msg}")
             .expect("the progress template is valid"),
     );
+    bar
+}
+
+fn run(scenario: Scenario, output: &Path, common: &CommonArgs) -> anyhow::Result<()> {
+    let options = twin_options(common)?;
+    let bar = progress_bar(common);
+    let mut progress = progress_display(&bar);
+    let sweep = run_twin_sweep(scenario, &options, output, &mut progress)?;
+    let (report, files) = (sweep.report, sweep.files);
+    bar.finish_and_clear();
+    print_summary(&report, &files, output);
+    Ok(())
+}
+
+fn run_configured(config: &Path, output: &Path, common: &CommonArgs) -> anyhow::Result<()> {
+    let overrides = overrides(common)?;
+    let bar = progress_bar(common);
+    let mut progress = progress_display(&bar);
+    let outcome = run_system(config, &overrides, output, &mut progress)?;
+    bar.finish_and_clear();
+    print_summary(&outcome.report, &outcome.files, output);
+    Ok(())
+}
+
+/// Updates `bar` from the controller's status (at most ten times per second of sweep time).
+fn progress_display(bar: &ProgressBar) -> impl FnMut(&marus::controller::SweepController, f64) + '_ {
     let mut last_update = f64::NEG_INFINITY;
-    let mut progress = |controller: &marus::controller::SweepController, now_s: f64| {
+    move |controller: &marus::controller::SweepController, now_s: f64| {
         if now_s - last_update >= 0.1 {
             last_update = now_s;
             let status = controller.status();
@@ -100,15 +158,14 @@ fn run(scenario: Scenario, output: &Path, common: &CommonArgs) -> anyhow::Result
                 status.phase, status.segment, status.frames_compounded
             ));
         }
-    };
-    let sweep = run_twin_sweep(scenario, &options, output, &mut progress)?;
-    let (report, files) = (sweep.report, sweep.files);
-    bar.finish_and_clear();
-    print_summary(&report, &files, output);
-    Ok(())
+    }
 }
 
-fn print_summary(report: &marus::report::SweepReport, files: &marus::session::twin::SweepFiles, dir: &Path) {
+fn print_summary(
+    report: &marus::report::SweepReport,
+    files: &marus::session::common::SweepFiles,
+    dir: &Path,
+) {
     println!(
         "sweep {}{}",
         report.outcome,
@@ -161,6 +218,12 @@ fn print_summary(report: &marus::report::SweepReport, files: &marus::session::tw
         .into_iter()
         .flatten()
         .chain([&files.report_json, &files.report_html])
+        .chain(
+            files
+                .replay
+                .iter()
+                .flat_map(|r| [&r.robot_log, &r.marker_log, &r.camera_dir, &r.config]),
+        )
         .map(|p| {
             p.file_name()
                 .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned())

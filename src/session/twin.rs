@@ -1,21 +1,23 @@
 //! A sweep on the digital twin: builds the simulated devices of a scenario, calibrates the camera the way
 //! the paper does (paired points), runs the controller, and writes the volumes, the recording and the
-//! report into the output folder. Whatever happens, everything recorded is written.
+//! report into the output folder, with what a replay needs (`robot.jsonl`, `markers.jsonl`, `camera/`,
+//! `replay.toml`; see [`super::common`]). Whatever happens, everything recorded is written.
 //!
 //! ```text
 //!   Scenario --Sim::new--> robot, probe, camera, markers (+ ground truth)
 //!        |                      |
 //!        |      hand-eye calibration from 8 noisy point pairs (paper Sec. II-B) -> base_from_camera
 //!        v                      v
-//!   run_sweep(SweepController) --> volume.mha, volume_uncompensated.mha, recording.igs.mha, report.{json,html}
+//!   run_session(SweepController) --> volume.mha, volume_uncompensated.mha, recording.igs.mha, report.{json,html}
+//!                                    robot.jsonl, markers.jsonl, camera/, replay.toml
 //! ```
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
+use std::sync::Arc;
 
 use marus_drivers::Clock;
 use marus_drivers::sim::{Scenario, Sim, SimClock, SimHandle, SimOptions};
 use marus_engine::compound::{BackendChoice, CompoundConfig, CompounderOptions, Method};
-use marus_engine::io::write_volume;
 use marus_pipeline::calibration::calibrate_hand_eye;
 use marus_pipeline::calibration::robust::RobustParams;
 use nalgebra::{Isometry3, Point3, Vector3};
@@ -23,10 +25,11 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-use crate::controller::recorder::Recorder;
-use crate::controller::runner::{Devices, Pacing, RunOptions, run_sweep, uncompensated_volume};
+pub use super::common::{SessionError, SweepFiles};
+use super::common::{SessionRun, run_session};
+use crate::controller::runner::{Devices, Pacing, RunOptions};
 use crate::controller::{ControllerConfig, SweepController};
-use crate::report::{self, SweepReport, Truth};
+use crate::report::{SweepReport, Truth};
 
 impl Truth for SimHandle {
     fn base_from_object(&self, t_s: f64) -> Isometry3<f64> {
@@ -44,28 +47,6 @@ impl Truth for SimHandle {
     fn motion_starts_s(&self) -> Vec<Option<f64>> {
         SimHandle::motion_start_times_s(self)
     }
-}
-
-/// Why a twin sweep could not be run (a sweep that aborts is not an error: see the report).
-#[derive(Debug, thiserror::Error)]
-pub enum SessionError {
-    /// The twin could not be built.
-    #[error("digital twin: {0}")]
-    Sim(#[from] marus_drivers::sim::SimError),
-    /// The camera calibration failed.
-    #[error("hand-eye calibration: {0}")]
-    Calibration(String),
-    /// The run failed.
-    #[error(transparent)]
-    Run(#[from] crate::controller::runner::RunError),
-    /// Writing an output failed.
-    #[error("writing {path}: {message}")]
-    Output {
-        /// The file.
-        path: PathBuf,
-        /// What failed.
-        message: String,
-    },
 }
 
 /// Settings of a twin sweep that are not in the scenario.
@@ -107,21 +88,6 @@ pub struct TwinSweep {
     pub files: SweepFiles,
     /// The twin's ground truth, for checks after the run.
     pub truth: SimHandle,
-}
-
-/// The files a sweep leaves.
-#[derive(Debug, Clone)]
-pub struct SweepFiles {
-    /// `volume.mha` (absent when nothing was compounded).
-    pub volume: Option<PathBuf>,
-    /// `volume_uncompensated.mha`.
-    pub volume_uncompensated: Option<PathBuf>,
-    /// `recording.igs.mha`.
-    pub recording: Option<PathBuf>,
-    /// `report.json`.
-    pub report_json: PathBuf,
-    /// `report.html`.
-    pub report_html: PathBuf,
 }
 
 struct SimPacing {
@@ -178,11 +144,6 @@ pub fn run_twin_sweep(
     out_dir: &Path,
     progress: &mut dyn FnMut(&SweepController, f64),
 ) -> Result<TwinSweep, SessionError> {
-    let output = |name: &str| out_dir.join(name);
-    std::fs::create_dir_all(out_dir).map_err(|e| SessionError::Output {
-        path: out_dir.to_path_buf(),
-        message: e.to_string(),
-    })?;
     let seed = scenario.noise.seed;
     let sweep_speed = scenario.sweep.speed_mm_s;
     let sweep_force = scenario.sweep.force_n;
@@ -207,13 +168,12 @@ pub fn run_twin_sweep(
         ..ControllerConfig::default()
     };
     let object_from_base = truth_base_from_object.inverse();
-    let mut controller =
-        SweepController::new(config, handle.intrinsics(), base_from_camera, object_from_base);
-    let recording_path = output("recording.igs.mha");
-    let mut recorder = Recorder::create(&recording_path).map_err(|e| SessionError::Output {
-        path: recording_path.clone(),
-        message: e.to_string(),
-    })?;
+    let mut controller = SweepController::new(
+        config.clone(),
+        handle.intrinsics(),
+        base_from_camera,
+        object_from_base,
+    );
     let run_options = RunOptions {
         compound: CompoundConfig {
             method: options.method,
@@ -252,83 +212,21 @@ pub fn run_twin_sweep(
         camera: &mut sim.camera,
         markers: &mut sim.markers,
     };
-    let result = run_sweep(
-        &mut devices,
-        &mut pacing,
-        &mut controller,
-        &mut recorder,
-        &run_options,
-        &mut observe,
-    );
-    // The recording is finished whatever the run's outcome (the recorder also does it when dropped).
-    let recorded = recorder.finish();
-    let result = result?;
-    let recording = match recorded {
-        Ok(_) => Some(recording_path),
-        Err(crate::controller::recorder::RecordError::Empty) => None,
-        Err(e) => {
-            return Err(SessionError::Output {
-                path: recording_path,
-                message: e.to_string(),
-            });
-        }
+    let session = SessionRun {
+        out_dir,
+        run_options: &run_options,
+        controller_config: &config,
+        base_from_camera,
+        object_from_base,
+        truth: Some(&handle as &dyn Truth),
+        calibration_rms_mm: Some(calibration_rms_mm),
+        clock: Arc::new(sim.clock.clone()),
+        save_replay_inputs: true,
     };
-    let write = |name: &str, volume: &marus_engine::Volume| -> Result<PathBuf, SessionError> {
-        let path = output(name);
-        write_volume(&path, volume, marus_engine::io::VolumeWriteOptions::default()).map_err(|e| {
-            SessionError::Output {
-                path: path.clone(),
-                message: e.to_string(),
-            }
-        })?;
-        Ok(path)
-    };
-    let volume_path = result
-        .volume
-        .as_ref()
-        .map(|v| write("volume.mha", v))
-        .transpose()?;
-    let uncompensated =
-        uncompensated_volume(&result, &object_from_base, &run_options).map_err(|e| SessionError::Output {
-            path: output("volume_uncompensated.mha"),
-            message: e.to_string(),
-        })?;
-    let uncompensated_path = uncompensated
-        .as_ref()
-        .map(|(v, _)| write("volume_uncompensated.mha", v))
-        .transpose()?;
-
-    let truth: &dyn Truth = &handle;
-    let uncompensated_ref = uncompensated.as_ref().map(|(v, c)| (v, c.as_slice()));
-    let mut sweep_report = report::build(&controller, &result, uncompensated_ref, Some(truth), &run_options);
-    sweep_report.calibration_rms_mm = Some(calibration_rms_mm);
-    let report_json = output("report.json");
-    let report_html = output("report.html");
-    report::write_json(&report_json, &sweep_report).map_err(|e| SessionError::Output {
-        path: report_json.clone(),
-        message: e,
-    })?;
-    report::html::write(
-        &report_html,
-        &sweep_report,
-        &controller,
-        result.volume.as_ref(),
-        uncompensated_ref.map(|(v, _)| v),
-        Some(truth),
-    )
-    .map_err(|e| SessionError::Output {
-        path: report_html.clone(),
-        message: e,
-    })?;
+    let outcome = run_session(&mut devices, &mut pacing, &mut controller, &session, &mut observe)?;
     Ok(TwinSweep {
-        report: sweep_report,
-        files: SweepFiles {
-            volume: volume_path,
-            volume_uncompensated: uncompensated_path,
-            recording,
-            report_json,
-            report_html,
-        },
+        report: outcome.report,
+        files: outcome.files,
         truth: handle,
     })
 }

@@ -1,0 +1,257 @@
+//! What every sweep session shares, whatever its devices (the digital twin, replay, the real system):
+//! the run itself with the devices wrapped in the replay loggers, and the files it leaves.
+//!
+//! ```text
+//!   Devices --LoggingRobot/LoggingMarkers/LoggingCamera--> run_sweep --> recording.igs.mha (Recorder)
+//!      |            robot.jsonl, markers.jsonl, camera/                 volume.mha, volume_uncompensated.mha
+//!      |                                                                report.json, report.html
+//!      +--> replay.toml: a SYSTEM.toml with every role `replay` over this folder (`marus sweep --config`)
+//! ```
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use marus_drivers::Clock;
+use marus_drivers::replay::{LoggingCamera, LoggingMarkers, LoggingRobot, MarkerLogWriter, RobotLogWriter};
+use marus_engine::io::{VolumeWriteOptions, write_volume};
+use nalgebra::Isometry3;
+
+use crate::controller::recorder::{RecordError, Recorder};
+use crate::controller::runner::{Devices, Pacing, RunOptions, RunResult, run_sweep, uncompensated_volume};
+use crate::controller::{ControllerConfig, SweepController};
+use crate::report::{self, SweepReport, Truth};
+
+/// Why a sweep session could not be run (a sweep that aborts is not an error: see the report).
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    /// The twin could not be built.
+    #[error("digital twin: {0}")]
+    Sim(#[from] marus_drivers::sim::SimError),
+    /// The camera calibration failed.
+    #[error("hand-eye calibration: {0}")]
+    Calibration(String),
+    /// The configuration cannot be used.
+    #[error(transparent)]
+    Config(#[from] super::system::ConfigError),
+    /// A device could not be opened or connected.
+    #[error("{role}: {message}")]
+    Device {
+        /// The role (`robot`, `ultrasound`, `camera`, `markers`).
+        role: &'static str,
+        /// What failed.
+        message: String,
+    },
+    /// The run failed.
+    #[error(transparent)]
+    Run(#[from] crate::controller::runner::RunError),
+    /// Writing an output failed.
+    #[error("writing {path}: {message}")]
+    Output {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        message: String,
+    },
+}
+
+/// The files a sweep leaves.
+#[derive(Debug, Clone)]
+pub struct SweepFiles {
+    /// `volume.mha` (absent when nothing was compounded).
+    pub volume: Option<PathBuf>,
+    /// `volume_uncompensated.mha`.
+    pub volume_uncompensated: Option<PathBuf>,
+    /// `recording.igs.mha`.
+    pub recording: Option<PathBuf>,
+    /// `report.json`.
+    pub report_json: PathBuf,
+    /// `report.html`.
+    pub report_html: PathBuf,
+    /// The replay inputs (`robot.jsonl`, `markers.jsonl`, `camera/`, `replay.toml`), when written.
+    pub replay: Option<ReplayFiles>,
+}
+
+/// What a later `marus sweep --config DIR/replay.toml` replays.
+#[derive(Debug, Clone)]
+pub struct ReplayFiles {
+    /// Every robot state and command.
+    pub robot_log: PathBuf,
+    /// Every marker set.
+    pub marker_log: PathBuf,
+    /// The camera frames polled (the planning frame).
+    pub camera_dir: PathBuf,
+    /// The SYSTEM.toml replaying this folder.
+    pub config: PathBuf,
+}
+
+/// Everything a session's run needs besides the devices and the controller.
+pub struct SessionRun<'a> {
+    /// Output folder.
+    pub out_dir: &'a Path,
+    /// Loop, compounding and volume settings.
+    pub run_options: &'a RunOptions,
+    /// The controller's settings (written into `replay.toml`).
+    pub controller_config: &'a ControllerConfig,
+    /// The calibration the controller plans with (written into `replay.toml`).
+    pub base_from_camera: Isometry3<f64>,
+    /// The volume's frame (object frame at the start) in the robot base frame's terms.
+    pub object_from_base: Isometry3<f64>,
+    /// Ground truth, on the digital twin.
+    pub truth: Option<&'a dyn Truth>,
+    /// RMS residual of the hand-eye calibration, when known, mm.
+    pub calibration_rms_mm: Option<f64>,
+    /// The clock the devices stamp with (times the logged commands).
+    pub clock: Arc<dyn Clock>,
+    /// Write `robot.jsonl`, `markers.jsonl`, `camera/` and `replay.toml`.
+    pub save_replay_inputs: bool,
+}
+
+/// A session's outcome.
+#[derive(Debug)]
+pub struct SessionOutcome {
+    /// The report (also in `report.json`).
+    pub report: SweepReport,
+    /// The files written.
+    pub files: SweepFiles,
+}
+
+fn output_error(path: &Path) -> impl FnOnce(String) -> SessionError + '_ {
+    move |message| SessionError::Output {
+        path: path.to_path_buf(),
+        message,
+    }
+}
+
+/// Runs the sweep on `devices` (wrapped in the replay loggers when asked) and writes every output.
+/// Whatever happens, everything recorded is written.
+pub fn run_session(
+    devices: &mut Devices<'_>,
+    pacing: &mut dyn Pacing,
+    controller: &mut SweepController,
+    session: &SessionRun<'_>,
+    observe: &mut dyn FnMut(&SweepController, f64),
+) -> Result<SessionOutcome, SessionError> {
+    let out_dir = session.out_dir;
+    std::fs::create_dir_all(out_dir).map_err(|e| output_error(out_dir)(e.to_string()))?;
+    let recording_path = out_dir.join("recording.igs.mha");
+    let mut recorder =
+        Recorder::create(&recording_path).map_err(|e| output_error(&recording_path)(e.to_string()))?;
+    let replay_files = ReplayFiles {
+        robot_log: out_dir.join("robot.jsonl"),
+        marker_log: out_dir.join("markers.jsonl"),
+        camera_dir: out_dir.join("camera"),
+        config: out_dir.join("replay.toml"),
+    };
+    let result = if session.save_replay_inputs {
+        let robot_log = RobotLogWriter::create(&replay_files.robot_log)
+            .map_err(|e| output_error(&replay_files.robot_log)(e.to_string()))?;
+        let marker_log = MarkerLogWriter::create(&replay_files.marker_log)
+            .map_err(|e| output_error(&replay_files.marker_log)(e.to_string()))?;
+        let mut robot = LoggingRobot::new(&mut *devices.robot, robot_log, session.clock.clone());
+        let mut markers = LoggingMarkers::new(&mut *devices.markers, marker_log);
+        let mut camera = LoggingCamera::new(&mut *devices.camera, &replay_files.camera_dir);
+        let mut logged = Devices {
+            robot: &mut robot,
+            ultrasound: &mut *devices.ultrasound,
+            camera: &mut camera,
+            markers: &mut markers,
+        };
+        run_sweep(
+            &mut logged,
+            pacing,
+            controller,
+            &mut recorder,
+            session.run_options,
+            observe,
+        )
+    } else {
+        run_sweep(
+            devices,
+            pacing,
+            controller,
+            &mut recorder,
+            session.run_options,
+            observe,
+        )
+    };
+    // The recording is finished whatever the run's outcome (the recorder also does it when dropped), and
+    // `replay.toml` is written before a failed run returns, so what was logged can be replayed.
+    let recorded = recorder.finish();
+    let replay = if session.save_replay_inputs {
+        let config = super::system::SystemConfig::replay_of(".", session);
+        std::fs::write(&replay_files.config, config.to_toml_string())
+            .map_err(|e| output_error(&replay_files.config)(e.to_string()))?;
+        Some(replay_files)
+    } else {
+        None
+    };
+    let result = result?;
+    let recording = match recorded {
+        Ok(_) => Some(recording_path),
+        Err(RecordError::Empty) => None,
+        Err(e) => return Err(output_error(&recording_path)(e.to_string())),
+    };
+    let (report, mut files) = write_outputs(controller, &result, session)?;
+    files.recording = recording;
+    files.replay = replay;
+    Ok(SessionOutcome { report, files })
+}
+
+/// Writes the volumes and the report of a finished run.
+fn write_outputs(
+    controller: &SweepController,
+    result: &RunResult,
+    session: &SessionRun<'_>,
+) -> Result<(SweepReport, SweepFiles), SessionError> {
+    let output = |name: &str| session.out_dir.join(name);
+    let write = |name: &str, volume: &marus_engine::Volume| -> Result<PathBuf, SessionError> {
+        let path = output(name);
+        write_volume(&path, volume, VolumeWriteOptions::default())
+            .map_err(|e| output_error(&path)(e.to_string()))?;
+        Ok(path)
+    };
+    let volume_path = result
+        .volume
+        .as_ref()
+        .map(|v| write("volume.mha", v))
+        .transpose()?;
+    let uncompensated_name = output("volume_uncompensated.mha");
+    let uncompensated = uncompensated_volume(result, &session.object_from_base, session.run_options)
+        .map_err(|e| output_error(&uncompensated_name)(e.to_string()))?;
+    let uncompensated_path = uncompensated
+        .as_ref()
+        .map(|(v, _)| write("volume_uncompensated.mha", v))
+        .transpose()?;
+    let uncompensated_ref = uncompensated.as_ref().map(|(v, c)| (v, c.as_slice()));
+    let mut sweep_report = report::build(
+        controller,
+        result,
+        uncompensated_ref,
+        session.truth,
+        session.run_options,
+    );
+    sweep_report.calibration_rms_mm = session.calibration_rms_mm;
+    let report_json = output("report.json");
+    let report_html = output("report.html");
+    report::write_json(&report_json, &sweep_report).map_err(output_error(&report_json))?;
+    report::html::write(
+        &report_html,
+        &sweep_report,
+        controller,
+        result.volume.as_ref(),
+        uncompensated_ref.map(|(v, _)| v),
+        session.truth,
+    )
+    .map_err(output_error(&report_html))?;
+    Ok((
+        sweep_report,
+        SweepFiles {
+            volume: volume_path,
+            volume_uncompensated: uncompensated_path,
+            recording: None,
+            report_json,
+            report_html,
+            replay: None,
+        },
+    ))
+}

@@ -1,0 +1,164 @@
+//! Replay (issue 5): a sweep on the digital twin leaves what a replay needs, and
+//! `marus sweep --config DIR/replay.toml` re-runs it offline through the controller with the same
+//! decisions (every phase change at the same time, the same motion detected, measured and resumed) and the
+//! same volumes, voxel for voxel.
+//!
+//! A short sweep (a 100 mm line at 20 mm/s, one 30 mm translation halfway) keeps the debug test within a
+//! couple of minutes on two cores; the compounding backend is the CPU one.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+use std::process::Command;
+
+use marus::session::twin::{TwinOptions, run_twin_sweep};
+use marus_drivers::sim::Scenario;
+use marus_drivers::sim::scenario::MotionSpec;
+use marus_engine::Volume;
+use marus_engine::compound::BackendChoice;
+use marus_engine::io::{ReadLimits, read_volume};
+use serde_json::Value;
+
+fn short_scenario() -> Scenario {
+    let mut scenario = Scenario::default();
+    scenario.line.points_xy_mm = vec![[-50.0, -3.0], [0.0, 2.0], [50.0, 3.0]];
+    scenario.markers.points_xy_mm = vec![
+        [-65.0, -3.0],
+        [65.0, 3.0],
+        [-60.0, 40.0],
+        [20.0, -42.0],
+        [90.0, 38.0],
+    ];
+    scenario.sweep.speed_mm_s = 20.0;
+    scenario.motions = vec![MotionSpec {
+        at_progress: 0.5,
+        translate_mm: [0.0, 30.0, 0.0],
+        rotate_axis: [0.0, 0.0, 1.0],
+        rotate_deg: 0.0,
+        about_mm: [0.0, 0.0, 0.0],
+        duration_s: 1.0,
+    }];
+    scenario
+}
+
+fn report(dir: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap()
+}
+
+fn volume(path: &Path) -> Volume {
+    read_volume(path, &ReadLimits::default()).unwrap()
+}
+
+/// Voxels that differ, and the largest difference in grey levels.
+fn difference(a: &Volume, b: &Volume) -> (usize, u8) {
+    assert_eq!(a.geometry, b.geometry, "the volumes' grids differ");
+    a.voxels
+        .iter()
+        .zip(&b.voxels)
+        .filter(|(x, y)| x != y)
+        .fold((0, 0), |(n, m), (x, y)| (n + 1, m.max(x.abs_diff(*y))))
+}
+
+#[test]
+fn a_twin_sweep_replayed_from_its_folder_makes_the_same_decisions_and_volume() {
+    let original = tempfile::Builder::new()
+        .prefix("marus-replay-original-")
+        .tempdir()
+        .unwrap();
+    let options = TwinOptions {
+        backend: BackendChoice::Cpu,
+        ..TwinOptions::default()
+    };
+    let sweep = run_twin_sweep(short_scenario(), &options, original.path(), &mut |_, _| {}).unwrap();
+    let replay_files = sweep
+        .files
+        .replay
+        .as_ref()
+        .expect("a twin sweep leaves the replay inputs");
+    for path in [
+        &replay_files.robot_log,
+        &replay_files.marker_log,
+        &replay_files.config,
+    ] {
+        assert!(path.is_file(), "{} missing", path.display());
+    }
+    assert!(replay_files.camera_dir.join("times.txt").is_file());
+    let before = report(original.path());
+    eprintln!("original: {before}");
+    assert_eq!(before["outcome"], "done", "{}", before["abort_reason"]);
+    assert_eq!(
+        before["segments"], 2,
+        "the motion is detected and the sweep resumed"
+    );
+    assert_eq!(before["motions"][0]["decision"], "resume");
+
+    let replayed = tempfile::Builder::new()
+        .prefix("marus-replay-again-")
+        .tempdir()
+        .unwrap();
+    let output = Command::new(env!("CARGO_BIN_EXE_marus"))
+        .args(["sweep", "--quiet", "--backend", "cpu", "--config"])
+        .arg(&replay_files.config)
+        .arg("--output")
+        .arg(replayed.path())
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "marus sweep --config failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let after = report(replayed.path());
+    eprintln!("replayed: {after}");
+
+    // The same decisions at the same times.
+    for key in [
+        "outcome",
+        "segments",
+        "frames",
+        "frames_compounded",
+        "frames_skipped",
+        "duration_s",
+        "timeline",
+    ] {
+        assert_eq!(before[key], after[key], "`{key}` differs");
+    }
+    let (motions_before, motions_after) = (
+        before["motions"].as_array().unwrap(),
+        after["motions"].as_array().unwrap(),
+    );
+    assert_eq!(motions_before.len(), motions_after.len());
+    for (b, a) in motions_before.iter().zip(motions_after) {
+        for key in [
+            "cause",
+            "onset_s",
+            "detected_s",
+            "halted_s",
+            "e_mc_mm",
+            "decision",
+            "breakpoint_mm",
+        ] {
+            assert_eq!(b[key], a[key], "motion `{key}` differs");
+        }
+    }
+    // The same volumes, voxel for voxel (bound: 0 differing voxels).
+    for name in ["volume.mha", "volume_uncompensated.mha"] {
+        let (a, b) = (
+            volume(&original.path().join(name)),
+            volume(&replayed.path().join(name)),
+        );
+        let (differing, largest) = difference(&a, &b);
+        let lit = a.voxels.iter().filter(|v| **v > 0).count();
+        eprintln!(
+            "{name}: {lit} non-zero voxels, {differing} differ (largest difference {largest} grey levels)"
+        );
+        assert!(lit > 10_000, "{name} is nearly empty: {lit} voxels");
+        assert_eq!(
+            differing, 0,
+            "{name}: {differing} voxels differ, by up to {largest} grey levels"
+        );
+    }
+    // The replay leaves its own replay inputs: a replay of a replay is possible too.
+    assert!(replayed.path().join("replay.toml").is_file());
+    assert!(replayed.path().join("robot.jsonl").is_file());
+}
