@@ -6,7 +6,12 @@
 use std::path::Path;
 use std::process::Command;
 
-use marus::session::system::{CameraDriver, MarkersDriver, RobotDriver, SystemConfig, UltrasoundDriver};
+use marus::session::system::{
+    CameraDriver, CameraMarkers, MarkersDriver, RobotDriver, SystemConfig, UltrasoundDriver,
+};
+use marus_drivers::MarkerSource;
+use marus_drivers::sim::{Scenario, Sim, SimOptions};
+use marus_pipeline::markers::MarkerParams;
 
 fn example_path() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/SYSTEM.example.toml")
@@ -33,6 +38,11 @@ fn the_documented_example_parses_as_the_papers_setup() {
 }
 
 fn sweep_with(text: &str) -> String {
+    sweep_into(text, "out")
+}
+
+/// Runs `marus sweep --config` on `text` written to `DIR/SYSTEM.toml`, output `DIR/output`; returns stderr.
+fn sweep_into(text: &str, output: &str) -> String {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("SYSTEM.toml");
     std::fs::write(&path, text).unwrap();
@@ -40,7 +50,7 @@ fn sweep_with(text: &str) -> String {
         .args(["sweep", "--quiet", "--config"])
         .arg(&path)
         .arg("--output")
-        .arg(dir.path().join("out"))
+        .arg(dir.path().join(output))
         .output()
         .unwrap();
     assert!(!output.status.success(), "a bad SYSTEM.toml was accepted");
@@ -83,4 +93,45 @@ fn real_drivers_need_the_ros_feature() {
         message.contains("robot.driver = \"ros_iiwa\"") && message.contains("--features ros"),
         "{message}"
     );
+}
+
+/// A replay into the folder it plays would overwrite its own inputs: refused, naming `replay.folder`.
+#[test]
+fn a_replay_into_its_own_folder_is_refused() {
+    let replay = "[robot]\ndriver = \"replay\"\n[ultrasound]\ndriver = \"replay\"\n[camera]\ndriver = \"replay\"\n\
+                  [markers]\ndriver = \"replay\"\n[replay]\nfolder = \".\"\n[calibration]\n\
+                  base_from_camera = { translation_mm = [600.0, 0.0, 800.0], rotation_xyzw = [1.0, 0.0, 0.0, 0.0] }\n";
+    let message = sweep_into(replay, ".");
+    assert!(
+        message.contains("`replay.folder`") && message.contains("--output"),
+        "{message}"
+    );
+}
+
+/// The real system's marker source: spheres detected in every camera frame (here the twin's rendered
+/// Kinect frame), within 1 mm of their true centres.
+#[test]
+fn markers_are_detected_in_the_camera_frames() {
+    let sim = Sim::new(Scenario::default(), SimOptions::default()).unwrap();
+    sim.clock.advance_to(0.1);
+    let truth = sim.handle.markers_camera_mm(0.0);
+    let mut markers = CameraMarkers::new(
+        Box::new(sim.camera.clone()),
+        MarkerParams::default().sphere_radius_mm,
+    );
+    let sets = markers.poll().unwrap();
+    assert_eq!(sets.len(), 1, "one set per new camera frame");
+    let found = &sets[0].value;
+    assert_eq!(found.len(), truth.len(), "{found:?}");
+    for t in &truth {
+        let nearest = found
+            .iter()
+            .map(|o| (o.position_camera_mm - t).norm())
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            nearest < 1.0,
+            "marker at {t:.1?}: nearest detection {nearest:.2} mm away"
+        );
+    }
+    assert!(markers.poll().unwrap().is_empty(), "no new frame, no new set");
 }
