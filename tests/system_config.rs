@@ -34,7 +34,14 @@ fn the_documented_example_parses_as_the_papers_setup() {
     assert_eq!(controller, marus::controller::ControllerConfig::default());
     let kinect = config.camera.ros_kinect.as_ref().unwrap();
     assert_eq!(*kinect, marus_drivers::ros::RosKinectConfig::default());
-    assert_eq!(iiwa.force_mode, marus_drivers::ros::DesiredForceConfig::default());
+    assert_eq!(*iiwa, marus_drivers::ros::RosIiwaConfig::default());
+    #[allow(clippy::float_cmp)] // the example writes the default as it is
+    let default_radius = config.markers.sphere_radius_mm == MarkerParams::default().sphere_radius_mm;
+    assert!(
+        default_radius,
+        "markers.sphere_radius_mm = {}",
+        config.markers.sphere_radius_mm
+    );
 }
 
 fn sweep_with(text: &str) -> String {
