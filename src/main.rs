@@ -34,7 +34,20 @@ enum Command {
     Experiment(cli::experiment::Args),
 }
 
+/// Mesa's Vulkan device-selection layer (loaded implicitly with lavapipe) tries to reach a Wayland
+/// display and prints "`XDG_RUNTIME_DIR` is invalid" on every headless machine, once per wgpu instance.
+/// marus picks its adapter itself, so the layer is turned off there unless the user set it up.
+#[allow(unsafe_code)]
+fn quiet_headless_vulkan() {
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() && std::env::var_os("NODEVICE_SELECT").is_none() {
+        // SAFETY: called first thing in `main`, before any thread exists, so nothing reads the
+        // environment concurrently.
+        unsafe { std::env::set_var("NODEVICE_SELECT", "1") };
+    }
+}
+
 fn main() -> anyhow::Result<()> {
+    quiet_headless_vulkan();
     let cli = Cli::parse();
     match cli.command {
         Command::Compound(args) => cli::compound::run(&args),

@@ -87,6 +87,13 @@ fn uniform_entry(size: u64) -> wgpu::BindGroupLayoutEntry {
     }
 }
 
+/// The wgpu backends searched for an adapter: `WGPU_BACKEND` when set (e.g. `gl`), else the primary
+/// ones (Vulkan, Metal, DX12). OpenGL is left out by default: its compute support is the weakest, and
+/// probing it (EGL) tries to reach a Wayland display, which prints an error on every headless machine.
+fn compute_backends() -> wgpu::Backends {
+    wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY)
+}
+
 /// Picks the adapter `auto`/`gpu` uses: a hardware adapter, else the fallback (CPU) adapter.
 fn pick_adapter(instance: &wgpu::Instance) -> Result<wgpu::Adapter, CompoundError> {
     let hardware = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
@@ -108,7 +115,7 @@ fn pick_adapter(instance: &wgpu::Instance) -> Result<wgpu::Adapter, CompoundErro
     }))
     .or_else(|fallback_error| {
         // Some drivers expose lavapipe only as a normal adapter of type Cpu.
-        pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()))
+        pollster::block_on(instance.enumerate_adapters(compute_backends()))
             .into_iter()
             .next()
             .ok_or_else(|| CompoundError::NoAdapter(fallback_error.to_string()))
@@ -118,8 +125,9 @@ fn pick_adapter(instance: &wgpu::Instance) -> Result<wgpu::Adapter, CompoundErro
 impl GpuKernels {
     /// Opens the adapter `auto` would pick and builds the pipelines.
     pub fn new() -> Result<Self, CompoundError> {
+        let backends = compute_backends();
         let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
-            backends: wgpu::Backends::all(),
+            backends,
             ..wgpu::InstanceDescriptor::new_without_display_handle()
         });
         let adapter = pick_adapter(&instance)?;
