@@ -482,3 +482,186 @@ impl RobotArm for ReplayRobot {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::replay::ReplayClock;
+    use marus_engine::GrayImage;
+    use marus_engine::io::{NamedTransform, Sequence, SequenceFrame, ToolStatus};
+
+    /// An arm whose state is set by the test.
+    struct ScriptedArm {
+        state: Arc<std::sync::Mutex<Option<Stamped<RobotState>>>>,
+    }
+
+    impl RobotArm for ScriptedArm {
+        fn name(&self) -> &'static str {
+            "scripted arm"
+        }
+        fn command(&mut self, _command: &RobotCommand) -> Result<(), DeviceError> {
+            Ok(())
+        }
+        fn latest_state(&mut self) -> Result<Option<Stamped<RobotState>>, DeviceError> {
+            Ok(self.state.lock().expect("not poisoned").clone())
+        }
+        fn stop(&mut self) -> Result<(), DeviceError> {
+            Ok(())
+        }
+    }
+
+    fn state_at(time_s: f64, x_mm: f64, angle_rad: f64) -> Stamped<RobotState> {
+        Stamped::new(
+            time_s,
+            RobotState {
+                base_from_probe: Isometry3::from_parts(
+                    Translation3::new(x_mm, -0.1 + 0.2, 150.0 / 7.0),
+                    UnitQuaternion::from_euler_angles(3.0, 0.1 * angle_rad, angle_rad),
+                ),
+                wrench: Wrench {
+                    force_n: Vector3::new(0.01, -0.02, 5.0 + angle_rad),
+                    torque_nm: Vector3::new(1e-7, 0.0, -3.3e-5),
+                },
+                mode: ControlMode::DesiredForce,
+                halted: false,
+            },
+        )
+    }
+
+    fn command_to(x_mm: f64) -> RobotCommand {
+        RobotCommand {
+            base_from_probe: Isometry3::translation(x_mm, 0.0, 200.0),
+            contact_force_n: Some(5.0),
+            max_speed_mm_s: 10.0,
+        }
+    }
+
+    #[test]
+    fn the_log_replays_every_state_seen_bit_for_bit() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("robot.jsonl");
+        let clock = ReplayClock::new();
+        let script = Arc::new(std::sync::Mutex::new(None));
+        let mut arm = ScriptedArm {
+            state: script.clone(),
+        };
+        let states: Vec<_> = (0..5)
+            .map(|i| {
+                state_at(
+                    f64::from(i) / 200.0,
+                    600.0 + f64::from(i) / 3.0,
+                    0.1 * f64::from(i),
+                )
+            })
+            .collect();
+        {
+            let log = RobotLogWriter::create(&path).expect("create");
+            let mut logged = LoggingRobot::new(&mut arm, log, Arc::new(clock.clone()));
+            for state in &states {
+                *script.lock().expect("not poisoned") = Some(state.clone());
+                // Polled twice: the second sees the same state, which is not logged again.
+                assert_eq!(logged.latest_state().expect("state"), Some(state.clone()));
+                assert_eq!(logged.latest_state().expect("state"), Some(state.clone()));
+                logged
+                    .command(&command_to(state.value.base_from_probe.translation.x))
+                    .expect("command");
+                clock.advance(0.005);
+            }
+            logged.stop().expect("stop");
+        }
+        let replay_clock = ReplayClock::new();
+        let mut replay = ReplayRobot::from_state_log(
+            &path,
+            ReplayTimeline::as_recorded(),
+            Arc::new(replay_clock.clone()),
+        )
+        .expect("replay");
+        assert_eq!(replay.logged_commands().len(), states.len());
+        assert_eq!(replay.logged_stops().len(), 1);
+        for state in &states {
+            assert_eq!(replay.latest_state().expect("state"), Some(state.clone()));
+            replay_clock.advance(0.005);
+        }
+        // Past the last state, the last one stays (its age is the controller's to judge).
+        replay_clock.advance(1.0);
+        assert_eq!(replay.latest_state().expect("state"), states.last().cloned());
+    }
+
+    #[test]
+    fn without_a_log_the_recordings_poses_are_replayed_and_the_mode_follows_the_commands() {
+        let mut sequence = Sequence::new([4, 3]);
+        let image = GrayImage::filled(4, 3, 7).expect("image");
+        for i in 0..3 {
+            let pose = Isometry3::translation(600.0 + f64::from(i), 0.0, 150.0);
+            let frame = SequenceFrame::new(Some(image.clone()), Some(0.02 * f64::from(i)))
+                .with_transform(
+                    NamedTransform::new("ImageToProbe", nalgebra::Matrix4::identity(), ToolStatus::Ok)
+                        .expect("name"),
+                )
+                .with_transform(
+                    NamedTransform::new("ProbeToBase", pose.to_homogeneous(), ToolStatus::Ok).expect("name"),
+                )
+                .with_field("ContactForceN", "4.500");
+            sequence.frames.push(frame);
+        }
+        let recording =
+            Recording::from_sequence(&sequence, Path::new("recording.igs.mha")).expect("recording");
+        let clock = ReplayClock::new();
+        let mut robot =
+            ReplayRobot::from_recording(&recording, ReplayTimeline::as_recorded(), Arc::new(clock.clone()))
+                .expect("robot");
+        let first = robot.latest_state().expect("state").expect("a state at t = 0");
+        assert_eq!(first.value.mode, ControlMode::Position);
+        assert!((first.value.wrench.force_n.z - 4.5).abs() < 1e-12);
+        robot.command(&command_to(601.0)).expect("command");
+        clock.advance(0.021);
+        let second = robot.latest_state().expect("state").expect("state");
+        assert!((second.value.base_from_probe.translation.x - 601.0).abs() < 1e-9);
+        assert_eq!(second.value.mode, ControlMode::DesiredForce);
+        robot.stop().expect("stop");
+        assert!(robot.latest_state().expect("state").expect("state").value.halted);
+        assert_eq!(robot.commands().len(), 1);
+    }
+
+    #[test]
+    fn bad_log_lines_and_bad_recordings_name_where() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("robot.jsonl");
+        let line = |q: &str| {
+            format!(
+                "{{\"state\":{{\"time_s\":0.0,\"translation_mm\":[1,2,3],\"rotation_xyzw\":{q},\
+                 \"force_n\":[0,0,5],\"torque_nm\":[0,0,0],\"mode\":\"position\",\"halted\":false}}}}\n"
+            )
+        };
+        std::fs::write(&path, line("[0,0,0,1]") + &line("[0,0,0,2]")).expect("write");
+        let clock: Arc<dyn Clock> = Arc::new(ReplayClock::new());
+        let message = ReplayRobot::from_state_log(&path, ReplayTimeline::as_recorded(), clock.clone())
+            .err()
+            .expect("a quaternion of length 2")
+            .to_string();
+        assert!(
+            message.contains("robot.jsonl, line 2") && message.contains("quaternion"),
+            "{message}"
+        );
+        std::fs::write(&path, line("[0,0,0,1]").replace("\"halted\"", "\"stopped\"")).expect("write");
+        let message = ReplayRobot::from_state_log(&path, ReplayTimeline::as_recorded(), clock)
+            .err()
+            .expect("an unknown key")
+            .to_string();
+        assert!(
+            message.contains("line 1") && message.contains("stopped"),
+            "{message}"
+        );
+
+        let mut sequence = Sequence::new([4, 3]);
+        let image = GrayImage::filled(4, 3, 7).expect("image");
+        sequence.frames.push(SequenceFrame::new(Some(image), Some(0.0)));
+        let message = Recording::from_sequence(&sequence, Path::new("recording.igs.mha"))
+            .expect_err("no ImageToProbe")
+            .to_string();
+        assert!(
+            message.contains("recording.igs.mha, frame 0") && message.contains("ImageToProbeTransform"),
+            "{message}"
+        );
+    }
+}
