@@ -20,6 +20,8 @@
 //! falls back to the receipt time and is counted.
 
 mod config;
+// The stamp conversions serve the ROS drivers, which exist only with the `ros` feature.
+#[cfg_attr(not(feature = "ros"), allow(dead_code))]
 mod time;
 
 pub use config::{
