@@ -8,6 +8,8 @@ cd "$(dirname "$0")/.."
 scripts/setup.sh
 
 export CARGO_TERM_COLOR=${CARGO_TERM_COLOR:-never}
+# Headless: Mesa's Vulkan device-select layer would print an XDG_RUNTIME_DIR error per wgpu instance.
+[ -z "${XDG_RUNTIME_DIR:-}" ] && export NODEVICE_SELECT=${NODEVICE_SELECT:-1}
 step() { printf '\n==> %s\n' "$*"; }
 
 step "cargo fmt --check"
@@ -18,6 +20,9 @@ cargo clippy --workspace --all-targets --all-features --locked -- -D warnings
 
 step "cargo test (all features)"
 cargo test --workspace --all-features --locked
+
+step "Python binding: maturin wheel + pytest (reuses the CLI the tests above built)"
+MARUS_CLI_CARGO_ARGS=--all-features scripts/python-tests.sh
 
 echo
 echo "all checks passed"

@@ -199,9 +199,18 @@ fn print_summary(
         );
     }
     let t = &report.trajectory_error_mm;
+    // Without a ground truth (real devices, replay) there is nothing to measure the path against.
+    let mean_sd = |m: &marus::report::metrics::MeanSd| {
+        if m.n == 0 {
+            "- (no ground truth)".to_string()
+        } else {
+            format!("{:.2} ± {:.2} mm", m.mean, m.sd)
+        }
+    };
     println!(
-        "  trajectory error: computed {:.2} ± {:.2} mm, executed {:.2} ± {:.2} mm",
-        t.computed.mean, t.computed.sd, t.executed.mean, t.executed.sd
+        "  trajectory error: computed {}, executed {}",
+        mean_sd(&t.computed),
+        mean_sd(&t.executed)
     );
     let v = &report.vessel_centerline_error_mm;
     let fmt = |x: Option<f64>| x.map_or_else(|| "-".to_string(), |x| format!("{x:.2} mm"));
