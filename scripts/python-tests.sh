@@ -6,16 +6,18 @@
 #   --break-system-packages where Debian's pip refuses a plain install).
 # - Builds with cargo's dev profile (dependencies at opt-level 3, marus at 1, as the workspace
 #   configures it) into the same target directory as `cargo test --workspace`, so after
-#   scripts/test.sh only the binding itself is compiled; a release build would rebuild every
-#   dependency (wgpu, naga, ...) a second time.
+#   scripts/test.sh only the binding and what its narrower feature set changes (pyo3, numpy, the
+#   engine and pipeline) are compiled; a release build would rebuild every dependency (wgpu, naga,
+#   ...) a second time.
 # - Installs the wheel into a virtual environment under the target directory that sees the system's
 #   site-packages (numpy, SimpleITK, pynrrd), so nothing of the machine's Python is replaced.
 # Environment: PYTHON (default python3), CARGO_TARGET_DIR (default target/), MARUS_SHARED_DIR (the
-# folder holding plus/, default ../shared), PYTEST_ARGS (extra pytest arguments), MARUS_CLI_CARGO_ARGS
-# (extra arguments for building the CLI, e.g. --all-features to reuse the binary `cargo test
-# --workspace --all-features` built), MARUS_CLI (a marus binary to use instead of building one),
-# MARUS_REQUIRE_GPU=1 (the GPU/CPU agreement test fails instead of
-# skipping when there is no wgpu adapter).
+# folder holding plus/, default ../shared), PYTEST_ARGS (extra pytest arguments), MARUS_CLI (a marus
+# binary to compare against instead of building one; scripts/test.sh passes the target/debug/marus
+# that `cargo test --workspace --all-features` just built: a separate `cargo build --bin marus`
+# resolves other dependency features than the workspace's tests and recompiles most of them),
+# MARUS_CLI_CARGO_ARGS (extra arguments for that build), MARUS_REQUIRE_GPU=1 (the GPU/CPU agreement
+# test fails instead of skipping when there is no wgpu adapter).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$(pwd)
@@ -45,6 +47,8 @@ command -v maturin >/dev/null 2>&1 || MATURIN=("$PY" -m maturin)
 if [ -n "${MARUS_CLI:-}" ]; then
   step "the CLI the tests compare against: $MARUS_CLI (given)"
   [ -x "$MARUS_CLI" ] || { echo "MARUS_CLI=$MARUS_CLI is not an executable" >&2; exit 1; }
+  MARUS_CLI=$(realpath "$MARUS_CLI")
+  export MARUS_CLI
 else
   step "cargo build --bin marus (the CLI the tests compare against)"
   cargo build --locked --bin marus ${MARUS_CLI_CARGO_ARGS:-}
