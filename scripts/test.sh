@@ -22,7 +22,7 @@ step "cargo test (all features)"
 cargo test --workspace --all-features --locked
 
 step "Python binding: maturin wheel + pytest (reuses the CLI the tests above built)"
-MARUS_CLI_CARGO_ARGS=--all-features scripts/python-tests.sh
+MARUS_CLI="${CARGO_TARGET_DIR:-target}/debug/marus" scripts/python-tests.sh
 
 echo
 echo "all checks passed"
