@@ -163,31 +163,39 @@ fn poses_limits_and_force_mode_reach_the_robot_as_iiwa_stack_expects() {
     let sent = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[3], q[0], q[1], q[2]));
     assert!(sent.angle_to(&probe_down()) < 1e-9);
     assert_eq!(last["frame_id"], "iiwa_link_0");
+    // ROS topics may drop messages (a subscriber still connecting, a full queue), so the step cap is
+    // checked per sequence number: consecutive setpoints the driver sent are at most 0.8 mm apart, i.e.
+    // k * 0.8 mm across k - 1 lost ones. The first setpoint (seq 0) is one step from the start pose.
     let mut previous = [0.5, 0.0, 0.3];
-    let mut largest_step_mm: f64 = 0.0;
-    for (i, pose) in poses.iter().enumerate() {
+    let mut previous_seq: i64 = -1;
+    let mut largest_step_per_seq_mm: f64 = 0.0;
+    for pose in &poses {
         let p = floats(&pose["position"]);
+        let seq = pose["seq"].as_i64().unwrap();
+        assert!(seq > previous_seq, "seq increases: {seq} after {previous_seq}");
         let step_mm = 1000.0
             * ((p[0] - previous[0]).powi(2) + (p[1] - previous[1]).powi(2) + (p[2] - previous[2]).powi(2))
                 .sqrt();
-        largest_step_mm = largest_step_mm.max(step_mm);
+        largest_step_per_seq_mm = largest_step_per_seq_mm.max(step_mm / (seq - previous_seq) as f64);
         previous = [p[0], p[1], p[2]];
-        if i > 0 {
-            assert!(
-                pose["seq"].as_u64() > poses[i - 1]["seq"].as_u64(),
-                "seq increases"
-            );
-        }
+        previous_seq = seq;
     }
+    let sent = previous_seq + 1;
     eprintln!(
-        "measured: {} setpoints, largest step {largest_step_mm:.4} mm (cap 0.8), reached after {travel_s:.3} s",
+        "measured: {sent} setpoints sent, {} received, largest step {largest_step_per_seq_mm:.4} mm per \
+         setpoint (cap 0.8), reached after {travel_s:.3} s",
         poses.len()
     );
     assert!(
-        largest_step_mm <= 0.8 + 1e-9,
-        "largest setpoint step {largest_step_mm} mm"
+        largest_step_per_seq_mm <= 0.8 + 1e-9,
+        "largest setpoint step {largest_step_per_seq_mm} mm"
     );
-    assert!(poses.len() >= 30, "{} setpoints for 24.5 mm", poses.len());
+    assert!(sent >= 31, "{sent} setpoints for 24.5 mm at 0.8 mm each");
+    assert!(
+        poses.len() * 2 >= sent as usize,
+        "most setpoints arrive: {} of {sent}",
+        poses.len()
+    );
     // Speed limits were lowered before the first setpoint.
     let first_pose = index_of_first(&moved, "pose").unwrap();
     assert!(index_of_first(&moved, "joint_limits").unwrap() < first_pose);
@@ -196,10 +204,12 @@ fn poses_limits_and_force_mode_reach_the_robot_as_iiwa_stack_expects() {
     let top_speed = moved["max_speed_seen_m_s"].as_f64().unwrap();
     assert!(top_speed <= 0.04 + 1e-9, "robot speed {top_speed} m/s");
     let stream_s = poses.last().unwrap()["t"].as_f64().unwrap() - poses[0]["t"].as_f64().unwrap();
+    let seq_span = poses.last().unwrap()["seq"].as_f64().unwrap() - poses[0]["seq"].as_f64().unwrap();
+    let minimum_stream_s = (seq_span - 2.0) / SETPOINT_RATE_HZ;
     let minimum_s = 24.49 / 40.0 - 2.0 / SETPOINT_RATE_HZ;
     assert!(
-        stream_s >= minimum_s && travel_s >= minimum_s,
-        "streamed over {stream_s:.3} s, reached after {travel_s:.3} s"
+        stream_s >= minimum_stream_s && travel_s >= minimum_s,
+        "streamed over {stream_s:.3} s (at least {minimum_stream_s:.3}), reached after {travel_s:.3} s"
     );
 
     // Contact: DESIRED_FORCE on the probe axis with the envelope's limits, then the force is held.

@@ -446,9 +446,16 @@ impl RosIiwa {
             loop {
                 ticks.tick().await;
                 let now_s = clock.now_s();
+                // A setpoint published while iiwa_stack is not (yet) subscribed is lost, and the first
+                // one it then receives would be several steps from its pose: the stream holds still
+                // (the setpoint does not advance) until someone listens.
+                let listened_to = publisher.has_connected_clients();
                 let (to_publish, release_force) = {
                     let mut s = lock(&shared);
                     watchdog(&mut s, &limits, now_s);
+                    if !listened_to {
+                        continue;
+                    }
                     let mut release_force = false;
                     let to_publish = if s.halted {
                         if s.hold_pending {
