@@ -241,16 +241,44 @@ mod tests {
             ..PixelMask::default()
         };
         let rows = row_table(&mask, PlusOptimization::Full, 101, 60);
-        // Row 5 is inside the inner radius: two segments around the apex column.
+        // Row 5: the fan is only +-5 px wide there, all of it inside the 10 px inner radius: empty.
         let r = rows[5];
-        assert!(r[2] <= r[3], "row 5 has a skipped middle: {r:?}");
+        assert!(!(40..=60).any(|x| row_contains(&r, x)), "row 5: {r:?}");
+        // Row 8: +-8 px wide (less the 1 px margin) and the inner circle reaches sqrt(10^2 - 8^2) = 6 px:
+        // two short segments left and right of the apex column, the middle skipped.
+        let r = rows[8];
+        assert!(r[0] <= r[1] && r[2] <= r[3], "row 8 has two segments: {r:?}");
+        assert!(
+            r[0] >= 42 && r[1] <= 44 && r[2] >= 56 && r[3] <= 58,
+            "row 8: {r:?}"
+        );
         assert!(!row_contains(&r, 50));
         // Row 20 (depth 20): |x - 50| <= 19 from the 45-degree edges with the 1-pixel margin.
         assert_eq!(rows[20], [31, 69, 0, -1]);
         // Beyond the outer radius: empty.
         assert!(rows[45][0] > rows[45][1] && rows[45][2] > rows[45][3]);
-        // The unoptimised per-pixel test has no margin: one pixel wider on each side.
+        // The unoptimised per-pixel test has no margin, but at exactly 45 degrees tan() rounds below 1
+        // (as in PLUS's C++), so the edge pixels |x - 50| = 20 fail `x / y >= left` there too.
         let rows_none = row_table(&mask, PlusOptimization::None, 101, 60);
-        assert_eq!(rows_none[20], [30, 70, 0, -1]);
+        assert_eq!(rows_none[20], [31, 69, 0, -1]);
+        // Where an edge falls between pixels (+-30 degrees, row 20: edges at 50 +- 11.55 px) the
+        // unoptimised test is one pixel wider on each side than the optimised one with its margin.
+        let narrow = PixelMask {
+            fan: Some(FanMask {
+                angles_deg: [-30.0, 30.0],
+                origin_px: [50.0, 0.0],
+                radius_start_px: 10.0,
+                radius_stop_px: 40.0,
+            }),
+            ..PixelMask::default()
+        };
+        assert_eq!(
+            row_table(&narrow, PlusOptimization::Full, 101, 60)[20],
+            [40, 60, 0, -1]
+        );
+        assert_eq!(
+            row_table(&narrow, PlusOptimization::None, 101, 60)[20],
+            [39, 61, 0, -1]
+        );
     }
 }
