@@ -41,7 +41,9 @@ fn gpu_available(test: &str) -> bool {
     ok
 }
 
-fn check(config_file: &str, reference: &str, backend: BackendChoice) -> f64 {
+/// Compounds one PLUS case and compares it with PLUS's reference volume (at least 99 % of voxels within
+/// +-2 grey levels); returns how many voxels differ at all.
+fn check(config_file: &str, reference: &str, backend: BackendChoice) -> usize {
     let plus = read_plus_config(&shared(&format!("config/{config_file}"))).unwrap();
     let sequence = read_sequence(&shared("SpinePhantomFreehand.igs.mha"), &ReadLimits::default()).unwrap();
     let frames = frames_from_sequence(&sequence, Some(&plus), "ImageToReference").unwrap();
@@ -98,7 +100,7 @@ fn check(config_file: &str, reference: &str, backend: BackendChoice) -> f64 {
         "{reference}: only {:.3}% of voxels within +-2",
         100.0 * fraction
     );
-    fraction
+    n - exact
 }
 
 const CASES: [(&str, &str); 3] = [
@@ -118,8 +120,11 @@ const CASES: [(&str, &str); 3] = [
 
 #[test]
 fn plus_regression_cases_on_the_cpu_backend() {
+    // PLUS made the references single-threaded; the CPU backend reproduces them byte for byte
+    // (paste order and PLUS's f64 hole filling).
     for (config, reference) in CASES {
-        check(config, reference, BackendChoice::Cpu);
+        let differing = check(config, reference, BackendChoice::Cpu);
+        assert_eq!(differing, 0, "{reference}: voxels differing from PLUS's volume");
     }
 }
 

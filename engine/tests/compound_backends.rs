@@ -10,12 +10,14 @@
 
 use std::sync::atomic::AtomicU32;
 
+use marus_engine::compound::fill::FillTable;
 use marus_engine::compound::mask::row_table;
 use marus_engine::compound::params::splat_frame;
 use marus_engine::compound::{
     BackendChoice, CompoundConfig, Compounder, CompounderOptions, Compounding, HoleFillingElement, Method,
     PlusOptimization,
 };
+use marus_engine::cpu::fill_holes::{SlabStates, fill_holes};
 use marus_engine::cpu::{compound_elect, compound_splat};
 use marus_engine::layout::{FillParams, SplatParams, VnnParams};
 use marus_engine::{GrayImage, TrackedFrame, Volume, VolumeGeometry};
@@ -111,6 +113,28 @@ fn run(
     let v = c.snapshot().unwrap();
     let s = c.states().unwrap();
     (v, s, c)
+}
+
+/// The mirror of the `fill_holes` kernel run on `states` as one slab.
+fn mirror_fill(states: &[u32], dims: [u32; 3], config: &CompoundConfig) -> Vec<u8> {
+    let table = FillTable::new(&config.hole_filling);
+    let words = states.len().div_ceil(4);
+    let p = FillParams {
+        dims: [dims[0], dims[1], dims[2], 0],
+        slab: [0, dims[2], 0, dims[2]],
+        counts: [table.elements.len() as u32, words as u32, 0, 0],
+    };
+    let view = SlabStates {
+        prev: &[],
+        cur: states,
+        next: &[],
+    };
+    let mut out = vec![0u32; words];
+    fill_holes(&p, &view, &table.elements, &table.weights, None, &mut out);
+    out.iter()
+        .flat_map(|w| w.to_le_bytes())
+        .take(states.len())
+        .collect()
 }
 
 /// Writes both volumes and their difference when they differ; returns the directory.
@@ -282,6 +306,14 @@ fn cpu_and_gpu_agree_on_every_kernel() {
             assert!(
                 state_diffs == 0 && max_grey <= 1,
                 "{name}: {state_diffs} voxel states differ, max grey difference {max_grey}; volumes in {where_dumped}"
+            );
+            // The GPU's hole filling is its CPU mirror's, to the bit (the CPU backend fills in PLUS's
+            // f64 arithmetic instead, hence the one grey level above).
+            let mirrored = mirror_fill(&gpu_states, g.dims, &config);
+            let mirror_diffs = mirrored.iter().zip(&gpu.voxels).filter(|(a, b)| a != b).count();
+            assert_eq!(
+                mirror_diffs, 0,
+                "{name}: GPU hole filling differs from its mirror"
             );
             let filled = cpu.voxels.iter().filter(|v| **v != 0).count();
             println!("{name}: states identical, max grey difference {max_grey}, {filled} non-zero voxels");

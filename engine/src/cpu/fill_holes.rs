@@ -2,11 +2,8 @@
 //! pixel reached (accumulation 0) with PLUS's hole-filling elements, tried in order. Reads only the
 //! unfilled states, so every voxel is independent. One invocation writes one output word (4 voxels).
 //!
-//! One addition the CPU backend makes ([`near_known`]): every element looks at most its reach away
-//! (a stick `length - 1` steps, a kernel `(size - 1) / 2` voxels), and fails when no voxel within that
-//! Chebyshev distance is known. A dilated mask of the known voxels, computed once per resolve in
-//! O(voxels), finds the holes no element can fill, which are then skipped: the same grey values, without
-//! scanning the empty space around a sparse sweep voxel by voxel.
+//! The CPU backend fills with [`super::fill_plus`] (PLUS's arithmetic); this mirror is what the GPU's
+//! hole filling is checked against.
 
 use rayon::prelude::*;
 
@@ -173,50 +170,6 @@ fn fill_kernel(
     (sum_w != 0 && known >= e.b).then(|| divide_small(sum, sum_w))
 }
 
-/// For every voxel of a `dims` volume (x fastest) whether a `known` voxel (accumulation != 0) lies
-/// within Chebyshev distance `reach`: separable sliding-window counts along x, then y, then z.
-pub fn near_known(known: Vec<bool>, dims: [u32; 3], reach: u32) -> Vec<bool> {
-    let [nx, ny, nz] = dims.map(|d| d as usize);
-    let r = reach as usize;
-    let mut mask = known;
-    // Along one axis (length n, stride between neighbours, lines given by their first index).
-    let dilate = |mask: &[bool], n: usize, stride: usize, starts: Vec<usize>| -> Vec<(usize, Vec<bool>)> {
-        starts
-            .into_par_iter()
-            .map(|start| {
-                let line: Vec<bool> = (0..n).map(|t| mask[start + t * stride]).collect();
-                let mut prefix = vec![0u32; n + 1];
-                for (t, &known) in line.iter().enumerate() {
-                    prefix[t + 1] = prefix[t] + u32::from(known);
-                }
-                let out = (0..n)
-                    .map(|t| prefix[(t + r + 1).min(n)] > prefix[t.saturating_sub(r)])
-                    .collect();
-                (start, out)
-            })
-            .collect()
-    };
-    let axes = [
-        (nx, 1, (0..ny * nz).map(|row| row * nx).collect::<Vec<_>>()),
-        (
-            ny,
-            nx,
-            (0..nz)
-                .flat_map(|z| (0..nx).map(move |x| z * nx * ny + x))
-                .collect(),
-        ),
-        (nz, nx * ny, (0..nx * ny).collect()),
-    ];
-    for (n, stride, starts) in axes {
-        for (start, line) in dilate(&mask, n, stride, starts) {
-            for (t, near) in line.into_iter().enumerate() {
-                mask[start + t * stride] = near;
-            }
-        }
-    }
-    mask
-}
-
 /// The grey value of voxel (i, j, k).
 pub fn fill_voxel(
     p: &FillParams,
@@ -232,21 +185,32 @@ pub fn fill_voxel(
         return state_value(state);
     }
     for e in elements.iter().take(p.counts[0] as usize) {
-        let filled = if e.kind == fill_kind::STICK {
-            fill_stick(p, s, e, weights, i, j, k)
-        } else {
-            fill_kernel(p, s, e, weights, i, j, k)
-        };
-        if let Some(v) = filled {
+        if let Some(v) = fill_element(p, s, e, weights, [i, j, k]) {
             return v;
         }
     }
     0
 }
 
+/// One hole-filling element at hole `at`: its grey value, or `None` where it fails.
+pub fn fill_element(
+    p: &FillParams,
+    s: &SlabStates<'_>,
+    e: &FillElement,
+    weights: &[u32],
+    at: [i32; 3],
+) -> Option<u32> {
+    let [i, j, k] = at;
+    if e.kind == fill_kind::STICK {
+        fill_stick(p, s, e, weights, i, j, k)
+    } else {
+        fill_kernel(p, s, e, weights, i, j, k)
+    }
+}
+
 /// `fill_holes`: one invocation per output word of this slab (4 voxels, x fastest). `near`, when given,
-/// is [`near_known`] of the whole volume for the largest reach of `elements`: holes it marks `false`
-/// stay 0 without trying the elements (they would all fail).
+/// is `fill_plus::near_known` of the whole volume for the largest reach of `elements`: holes it marks
+/// `false` stay 0 without trying the elements (they would all fail).
 pub fn fill_holes(
     p: &FillParams,
     s: &SlabStates<'_>,

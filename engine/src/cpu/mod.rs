@@ -8,18 +8,21 @@ pub mod compound_splat;
 pub mod compound_sum;
 pub mod compound_vnn;
 pub mod fill_holes;
+pub mod fill_plus;
 pub mod paste;
 pub mod resolve_sums;
 pub mod splat_common;
 
 use std::sync::atomic::{AtomicU32, Ordering};
 
-use crate::backend::{BackendInfo, BackendKind, Dispatch, FrameSlot, Kernels, pack_pixels, unpack_slabs};
+use rayon::prelude::*;
+
+use crate::backend::{BackendInfo, BackendKind, Dispatch, FrameSlot, Kernels, pack_pixels};
 use crate::compound::CompoundError;
 use crate::compound::fill::FillTable;
 use crate::compound::mask::RowSegments;
 use crate::image::GrayImage;
-use crate::layout::{FillElement, FillParams, NO_LEADER, SplatParams, VnnParams, state_acc};
+use crate::layout::{FillElement, FillParams, NO_LEADER, SplatParams, VnnParams, state_acc, state_value};
 
 /// Volume state and kept frames in host memory.
 pub struct CpuKernels {
@@ -32,7 +35,7 @@ pub struct CpuKernels {
     rows: Vec<RowSegments>,
     elements: Vec<FillElement>,
     weights: Vec<u32>,
-    /// The hole-filling elements' largest reach (see `fill_holes::near_known`).
+    /// The hole-filling elements' largest reach (see `fill_plus::near_known`).
     fill_reach: u32,
     paste: paste::PasteScratch,
     /// The order-free MEAN: `state` holds the weights, `scratch` the weighted values.
@@ -85,30 +88,27 @@ impl CpuKernels {
         }
     }
 
-    /// The voxel states of every slab (resolved from the sums in the order-free mode).
-    fn plain_states(&self) -> Vec<Vec<u32>> {
+    /// The voxel states of the volume (resolved from the sums in the order-free mode): the slabs tile it
+    /// along z, so their states in order are the volume's.
+    fn plain_states(&self) -> Vec<u32> {
+        let mut out = Vec::with_capacity(self.state.iter().map(Vec::len).sum());
         if self.sums {
-            self.state
-                .iter()
-                .zip(&self.scratch)
-                .map(|(weight, weighted)| {
-                    let mut out = vec![0u32; weight.len()];
-                    resolve_sums::resolve_sums(&plain(weight), &plain(weighted), &mut out);
-                    out
-                })
-                .collect()
+            for (weight, weighted) in self.state.iter().zip(&self.scratch) {
+                out.par_extend(weight.par_iter().zip(weighted).map(|(w, wv)| {
+                    resolve_sums::resolve_voxel(w.load(Ordering::Relaxed), wv.load(Ordering::Relaxed))
+                }));
+            }
         } else {
-            self.state.iter().map(|s| plain(s)).collect()
+            for slab in &self.state {
+                out.par_extend(slab.par_iter().map(|a| a.load(Ordering::Relaxed)));
+            }
         }
+        out
     }
 
     fn vnn(&self, slab: usize, p: &VnnParams) {
         compound_vnn::compound_vnn(p, &self.pool, &self.rows, &self.scratch[slab], &self.state[slab]);
     }
-}
-
-fn plain(v: &[AtomicU32]) -> Vec<u32> {
-    v.iter().map(|a| a.load(Ordering::Relaxed)).collect()
 }
 
 impl Kernels for CpuKernels {
@@ -207,27 +207,34 @@ impl Kernels for CpuKernels {
         Ok(bytes)
     }
 
-    fn resolve(&mut self, fill: &[FillParams]) -> Result<Vec<u8>, CompoundError> {
+    // The per-slab parameters tile the volume for the GPU's bindings; the CPU fills the whole volume in
+    // one pass (PLUS's f64 arithmetic, byte-identical to its output), so it needs only the elements.
+    fn resolve(&mut self, _fill: &[FillParams]) -> Result<Vec<u8>, CompoundError> {
         let states = self.plain_states();
-        let near = (!self.elements.is_empty()).then(|| {
-            let known = states.iter().flatten().map(|s| state_acc(*s) != 0).collect();
-            fill_holes::near_known(known, self.dims, self.fill_reach)
-        });
-        let empty: Vec<u32> = Vec::new();
-        let mut words = Vec::with_capacity(fill.len());
-        let mut counts = Vec::with_capacity(fill.len());
-        for (s, p) in fill.iter().enumerate() {
-            let view = fill_holes::SlabStates {
-                prev: if s > 0 { &states[s - 1] } else { &empty },
-                cur: &states[s],
-                next: states.get(s + 1).unwrap_or(&empty),
-            };
-            let mut out = vec![0u32; p.counts[1] as usize];
-            fill_holes::fill_holes(p, &view, &self.elements, &self.weights, near.as_deref(), &mut out);
-            words.push(out);
-            counts.push(self.slab_voxels(self.slabs[s]));
+        if self.elements.is_empty() {
+            return Ok(states
+                .par_iter()
+                .map(|&s| {
+                    if state_acc(s) != 0 {
+                        state_value(s) as u8
+                    } else {
+                        0
+                    }
+                })
+                .collect());
         }
-        Ok(unpack_slabs(&words, &counts))
+        let known = states.par_iter().map(|&s| state_acc(s) != 0).collect();
+        let near = fill_plus::near_known(known, self.dims, self.fill_reach);
+        let volume = fill_plus::VolumeStates {
+            dims: self.dims,
+            states: &states,
+        };
+        Ok(fill_plus::fill_volume(
+            &volume,
+            &self.elements,
+            &self.weights,
+            Some(&near),
+        ))
     }
 
     fn wait_idle(&mut self) -> Result<(), CompoundError> {
@@ -235,6 +242,6 @@ impl Kernels for CpuKernels {
     }
 
     fn states(&mut self) -> Result<Vec<u32>, CompoundError> {
-        Ok(self.plain_states().into_iter().flatten().collect())
+        Ok(self.plain_states())
     }
 }

@@ -497,11 +497,11 @@ fn write_raw_volume(
     let payload = if options.compress {
         let compressed = match format {
             Format::Mha | Format::Mhd => {
-                let mut enc = ZlibEncoder::new(Vec::new(), Compression::default());
+                let mut enc = ZlibEncoder::new(Vec::new(), Compression::fast());
                 enc.write_all(bytes).and_then(|()| enc.finish())
             }
             Format::Nrrd | Format::Nhdr => {
-                let mut enc = GzEncoder::new(Vec::new(), Compression::default());
+                let mut enc = GzEncoder::new(Vec::new(), Compression::fast());
                 enc.write_all(bytes).and_then(|()| enc.finish())
             }
         };
