@@ -15,11 +15,19 @@ step() { printf '\n==> %s\n' "$*"; }
 step "cargo fmt --check"
 cargo fmt --all --check
 
-step "cargo clippy (all targets, all features, -D warnings)"
-cargo clippy --workspace --all-targets --all-features --locked -- -D warnings
+# Clippy lints the workspace's crates while they are compiled for the tests: clippy-driver as the
+# workspace's compiler wrapper is what `cargo clippy` itself runs, there on a `cargo check`, which would
+# compile every dependency a second time (in check mode). CLIPPY_ARGS carries `-D warnings` to it, as
+# `cargo clippy -- -D warnings` does. The tests build lib, bins, tests and examples; the benches are
+# compiled (not run) so that every target is linted, as `cargo clippy --all-targets` would.
+command -v clippy-driver >/dev/null || { echo "test.sh: clippy-driver not found (rustup component add clippy)" >&2; exit 1; }
+export RUSTC_WORKSPACE_WRAPPER=clippy-driver
+export CLIPPY_ARGS="-D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__"
 
-step "cargo test (all features)"
+step "cargo test (all features; clippy -D warnings on every target as it compiles)"
+cargo test --workspace --all-features --locked --benches --no-run
 cargo test --workspace --all-features --locked
+unset RUSTC_WORKSPACE_WRAPPER CLIPPY_ARGS
 
 step "Python binding: maturin wheel + pytest (reuses the CLI the tests above built)"
 MARUS_CLI="${CARGO_TARGET_DIR:-target}/debug/marus" scripts/python-tests.sh
