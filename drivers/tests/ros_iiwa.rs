@@ -77,7 +77,9 @@ fn connect_driver(master: &RosMaster, force_sign: f64) -> RosIiwa {
 /// Checks every setpoint the robot received against the speed bound the driver documents: consecutive
 /// setpoints are no farther apart than `speed x (difference of their header stamps)` in translation and
 /// `rotation speed x ...` in rotation (which also holds across a lost message), and the first one is at
-/// most one stream period from `start`. Returns the highest commanded tool speed seen, mm/s.
+/// most two stream periods' travel from `start` (the driver's cap on one step: the setpoint published
+/// before it, from which its step was measured, may not have reached the robot, and a stream thread woken
+/// late on a loaded machine takes up to that cap). Returns the highest commanded tool speed seen, mm/s.
 fn assert_commanded_speed_within(
     poses: &[&Value],
     start: &Isometry3<f64>,
@@ -95,7 +97,7 @@ fn assert_commanded_speed_within(
     let first = pose_of(poses[0]);
     let first_step_mm = (first.translation.vector - start.translation.vector).norm();
     assert!(
-        first_step_mm <= speed_mm_s / SETPOINT_RATE_HZ + 1e-6,
+        first_step_mm <= 2.0 * speed_mm_s / SETPOINT_RATE_HZ + 1e-6,
         "first setpoint {first_step_mm:.4} mm from the start pose"
     );
     let mut fastest_mm_s: f64 = 0.0;
