@@ -10,6 +10,7 @@
 
 use std::sync::atomic::AtomicU32;
 
+use marus_engine::backend::unpack_slabs;
 use marus_engine::compound::fill::FillTable;
 use marus_engine::compound::mask::row_table;
 use marus_engine::compound::params::splat_frame;
@@ -131,10 +132,7 @@ fn mirror_fill(states: &[u32], dims: [u32; 3], config: &CompoundConfig) -> Vec<u
     };
     let mut out = vec![0u32; words];
     fill_holes(&p, &view, &table.elements, &table.weights, None, &mut out);
-    out.iter()
-        .flat_map(|w| w.to_le_bytes())
-        .take(states.len())
-        .collect()
+    unpack_slabs(&[out], &[states.len()])
 }
 
 /// Writes both volumes and their difference when they differ; returns the directory.

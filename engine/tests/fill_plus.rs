@@ -26,40 +26,29 @@ fn plus_apply_sticks(
     let inside = |p: [i32; 3]| (0..3).all(|a| p[a] >= 0 && p[a] < dims[a]);
     let mut weights = [0.0f64; 13];
     let mut stick_values = [0u8; 13];
-    for (i, d) in STICKS.iter().enumerate() {
-        let mut fwd = None;
+    // PLUS's walk from the hole along `sign * d`: the first known voxel within `max_steps - 1` steps.
+    let first_known = |d: [i32; 3], sign: i32, max_steps: i32| {
         let mut p = at;
         let mut j = 1;
-        while j < limit {
-            p = [p[0] + d[0], p[1] + d[1], p[2] + d[2]];
+        while j < max_steps {
+            p = [p[0] + sign * d[0], p[1] + sign * d[1], p[2] + sign * d[2]];
             if !inside(p) {
-                break;
+                return None;
             }
             if known[index(p)] {
-                fwd = Some((j, values[index(p)]));
-                break;
+                return Some((j, values[index(p)]));
             }
             j += 1;
         }
-        let Some((fwd_trav, fwd_val)) = fwd else {
+        None
+    };
+    for (i, d) in STICKS.iter().enumerate() {
+        let Some((fwd_trav, fwd_val)) = first_known(*d, 1, limit) else {
             weights[i] = 0.0;
             continue;
         };
-        let mut rvs = None;
-        let mut p = at;
-        let mut j = 1;
-        while j + fwd_trav < limit {
-            p = [p[0] - d[0], p[1] - d[1], p[2] - d[2]];
-            if !inside(p) {
-                break;
-            }
-            if known[index(p)] {
-                rvs = Some((j, values[index(p)]));
-                break;
-            }
-            j += 1;
-        }
-        let Some((rvs_trav, rvs_val)) = rvs else {
+        // PLUS's backward loop runs while `j + fwd_trav < limit`.
+        let Some((rvs_trav, rvs_val)) = first_known(*d, -1, limit - fwd_trav) else {
             weights[i] = 0.0;
             continue;
         };
@@ -122,9 +111,8 @@ proptest! {
             .map(|&(k, v)| if k { pack_state(u32::from(v), 256) } else { 0 })
             .collect();
         let table = FillTable::new(&[HoleFillingElement::Stick { length_limit, sticks_to_use }]);
-        let near = near_known(known.clone(), dims, table.reach);
         let volume = VolumeStates { dims, states: &states };
-        let got = fill_volume(&volume, &table.elements, &table.weights, Some(&near));
+        let got = fill_volume(&volume, &table.elements, &table.weights, Some(table.reach));
         let got_without_near = fill_volume(&volume, &table.elements, &table.weights, None);
         let d = dims.map(|x| x as i32);
         let mut mismatches = 0usize;

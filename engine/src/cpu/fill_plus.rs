@@ -34,15 +34,19 @@ pub struct VolumeStates<'a> {
 }
 
 /// The grey volume (x fastest): known voxels keep their value, holes get the first element that fills
-/// them, or 0. `near` is [`near_known`] for the elements' largest reach: a hole it marks `false` is 0
-/// without trying any element. Each voxel depends only on the states, so the bytes do not depend on the
-/// thread count.
+/// them, or 0. With `reach` (the elements' largest, `FillTable::reach`), holes that [`near_known`] marks
+/// out of reach are 0 without trying any element; without it every hole tries them (the same bytes,
+/// slower). Each voxel depends only on the states, so the bytes do not depend on the thread count.
 pub fn fill_volume(
     v: &VolumeStates<'_>,
     elements: &[FillElement],
     weights: &[u32],
-    near: Option<&[bool]>,
+    reach: Option<u32>,
 ) -> Vec<u8> {
+    let grey = |s: u32| if state_acc(s) != 0 { state_value(s) } else { 0 };
+    if elements.is_empty() {
+        return v.states.par_iter().map(|&s| grey(s) as u8).collect();
+    }
     let [nx, ny, nz] = v.dims.map(|d| d as usize);
     let mut out = vec![0u8; nx * ny * nz];
     if out.is_empty() {
@@ -53,12 +57,14 @@ pub fn fill_volume(
         .par_iter()
         .map(|&s| {
             if state_acc(s) != 0 {
-                KNOWN | state_value(s) as u16
+                KNOWN | grey(s) as u16
             } else {
                 0
             }
         })
         .collect();
+    let near = reach.map(|r| near_known(cells.par_iter().map(|&c| c != 0).collect(), v.dims, r));
+    let near = near.as_deref();
     // The kernel elements run the mirror's code on the whole volume as one slab.
     let whole = FillParams {
         dims: [v.dims[0], v.dims[1], v.dims[2], 0],

@@ -22,7 +22,7 @@ use crate::compound::CompoundError;
 use crate::compound::fill::FillTable;
 use crate::compound::mask::RowSegments;
 use crate::image::GrayImage;
-use crate::layout::{FillElement, FillParams, NO_LEADER, SplatParams, VnnParams, state_acc, state_value};
+use crate::layout::{FillElement, FillParams, NO_LEADER, SplatParams, VnnParams};
 
 /// Volume state and kept frames in host memory.
 pub struct CpuKernels {
@@ -211,20 +211,6 @@ impl Kernels for CpuKernels {
     // one pass (PLUS's f64 arithmetic, byte-identical to its output), so it needs only the elements.
     fn resolve(&mut self, _fill: &[FillParams]) -> Result<Vec<u8>, CompoundError> {
         let states = self.plain_states();
-        if self.elements.is_empty() {
-            return Ok(states
-                .par_iter()
-                .map(|&s| {
-                    if state_acc(s) != 0 {
-                        state_value(s) as u8
-                    } else {
-                        0
-                    }
-                })
-                .collect());
-        }
-        let known = states.par_iter().map(|&s| state_acc(s) != 0).collect();
-        let near = fill_plus::near_known(known, self.dims, self.fill_reach);
         let volume = fill_plus::VolumeStates {
             dims: self.dims,
             states: &states,
@@ -233,7 +219,7 @@ impl Kernels for CpuKernels {
             &volume,
             &self.elements,
             &self.weights,
-            Some(&near),
+            Some(self.fill_reach),
         ))
     }
 
