@@ -1,6 +1,10 @@
 // fill_holes: voxel states -> grey values, filling voxels no pixel reached (accumulation 0) with PLUS's
 // hole-filling elements, tried in order; reads only unfilled states, so voxels are independent. One
-// invocation writes one output word (4 voxels). CPU mirror: engine/src/cpu/fill_holes.rs.
+// invocation writes one output word (4 voxels). A hole with no known voxel in any brick within the
+// elements' reach (params.counts.z) stays 0 at once: every element would fail there, so the result is
+// the same, without searching the empty space around a sparse sweep.
+// CPU mirror: engine/src/cpu/fill_holes.rs (which searches every hole: the GPU's skip is checked
+// against it).
 
 struct FillParams {
     dims: vec4<u32>,
@@ -15,6 +19,8 @@ struct FillParams {
 @group(0) @binding(4) var<storage, read> states: array<u32>;
 @group(0) @binding(5) var<storage, read> next_states: array<u32>;
 @group(0) @binding(6) var<storage, read_write> out_words: array<u32>;
+// Per 8x8x8 brick of the volume, non-zero where mark_bricks found a known voxel.
+@group(0) @binding(7) var<storage, read_write> bricks: array<u32>;
 
 const STICKS = array<vec3<i32>, 13>(
     vec3<i32>(1, 0, 0), vec3<i32>(0, 1, 0), vec3<i32>(0, 0, 1),
@@ -226,10 +232,40 @@ fn fill_kernel(e: vec4<u32>, kind: u32, p: vec3<i32>) -> vec2<u32> {
     return vec2<u32>(divide_small(sum, sum_w), 1u);
 }
 
+// Whether a known voxel may lie within `reach` of p (Chebyshev distance): some brick overlapping the
+// cube around p holds one. Conservative: a cube over more than MAX_BRICKS_CHECKED bricks counts as
+// near.
+const BRICK_SHIFT: u32 = 3u;
+const MAX_BRICKS_CHECKED: i32 = 125;
+
+fn maybe_near_known(p: vec3<i32>, reach: i32) -> bool {
+    let last = vec3<i32>(params.dims.xyz) - vec3<i32>(1);
+    let lo = max(p - vec3<i32>(reach), vec3<i32>(0)) >> vec3<u32>(BRICK_SHIFT);
+    let hi = min(p + vec3<i32>(reach), last) >> vec3<u32>(BRICK_SHIFT);
+    let span = hi - lo + vec3<i32>(1);
+    if span.x * span.y * span.z > MAX_BRICKS_CHECKED {
+        return true;
+    }
+    let grid = (vec3<i32>(params.dims.xyz) + vec3<i32>(7)) >> vec3<u32>(BRICK_SHIFT);
+    for (var z = lo.z; z <= hi.z; z++) {
+        for (var y = lo.y; y <= hi.y; y++) {
+            for (var x = lo.x; x <= hi.x; x++) {
+                if bricks[u32((z * grid.y + y) * grid.x + x)] != 0u {
+                    return true;
+                }
+            }
+        }
+    }
+    return false;
+}
+
 fn fill_voxel(p: vec3<i32>) -> u32 {
     let s = get_state(p);
     if acc_of(s.x) != 0u {
         return value_of(s.x);
+    }
+    if params.counts.x == 0u || !maybe_near_known(p, i32(params.counts.z)) {
+        return 0u;
     }
     for (var n = 0u; n < params.counts.x; n++) {
         let e = elements[n];

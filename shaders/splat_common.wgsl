@@ -236,3 +236,43 @@ fn pixel_targets(x: i32, y: i32) -> Targets {
     }
     return t;
 }
+
+// A pixel's trilinear contribution k (0..8, PLUS's corner order) from its cell: the slab-local voxel
+// (-1 when the corner is unused or outside this slab) and the fixed-point weight.
+fn linear_target(base: vec3<i32>, frac: vec3<i32>, k: u32) -> vec2<i32> {
+    let j = 7u - k;
+    let w = corner_weight(frac, j);
+    if !corner_used(w) {
+        return vec2<i32>(-1, 0);
+    }
+    return vec2<i32>(slab_index(corner_voxel(base, j)), w);
+}
+
+// A pixel's nearest-neighbour voxel, slab-local (-1 when outside the volume or this slab).
+fn nearest_target(pos: vec3<i32>) -> i32 {
+    let v = nearest_voxel(pos);
+    if v.w == 0 {
+        return -1;
+    }
+    return slab_index(v.xyz);
+}
+
+// The sorted paste (sort_count, sort_scan, sort_scatter, sort_apply) keeps, in bind group 1:
+//   lists:  per touched voxel t, lists[2t] = its slab-local index and lists[2t + 1] = the first of its
+//           entries; after the last touched voxel, lists[2T + 1] = the number of entries and 64 slots
+//           marked NO_VOXEL (the indirect dispatch of sort_apply rounds T up to whole workgroups);
+//   entries: per contribution, (paste order, value | weight << 8), grouped by voxel;
+//   header: sort_apply's indirect dispatch size (x, y, z) and the touched-voxel counter.
+const NO_VOXEL: u32 = 0xFFFFFFFFu;
+const HEADER_TOUCHED: u32 = 3u;
+
+// How many of the row's segments hold column x (PLUS's optimised paster pastes a pixel that both hold
+// twice).
+fn segment_hits(row: vec4<i32>, x: i32) -> u32 {
+    return select(0u, 1u, x >= row.x && x <= row.y) + select(0u, 1u, x >= row.z && x <= row.w);
+}
+
+// A contribution's place in PLUS's paste order: rows, segment a before b, columns, corners.
+fn paste_order(x: i32, y: i32, seg: u32, k: u32) -> u32 {
+    return ((u32(y) * 2u + seg) * params.image.x + u32(x)) * 8u + k;
+}

@@ -55,7 +55,9 @@ pub struct FrameSlot {
 /// One kernel launch, in the order they must run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Dispatch {
-    /// `compound_elect` then `compound_splat` of one frame into one slab.
+    /// A PLUS-mode splat of one frame into one slab: on the GPU the sorted paste (`sort_count`,
+    /// `sort_scan`, `sort_scatter`, `sort_apply`), or `compound_elect` then `compound_splat` when its
+    /// buffers would not fit; on the CPU `cpu::paste`.
     Splat {
         /// The frame's pixels.
         slot: FrameSlot,
@@ -85,6 +87,17 @@ pub enum Dispatch {
     },
 }
 
+/// What one [`Kernels::run`] did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RunReport {
+    /// Bytes of per-dispatch parameters uploaded.
+    pub param_bytes: u64,
+    /// PLUS-mode splats run as the leader gather (`compound_elect` + `compound_splat`) instead of the
+    /// sorted paste: the frame's contribution lists would not fit one storage binding, or a software
+    /// adapter's loop cap could cut a voxel's run short (GPU only).
+    pub gathered_splats: u64,
+}
+
 /// What the compounder needs from a backend.
 pub trait Kernels {
     /// Adapter description.
@@ -93,13 +106,14 @@ pub trait Kernels {
     fn max_binding_bytes(&self) -> u64;
     /// Allocates the per-slab state (zeroed) and scratch buffers, and the hole-filling tables. With
     /// `sums` (the order-free MEAN) the state and scratch buffers hold the two sums, and reading the
-    /// volume resolves them into states first.
+    /// volume resolves them into states first. No buffer may exceed `max_binding` bytes.
     fn allocate(
         &mut self,
         dims: [u32; 3],
         slabs: &[[u32; 2]],
         fill: &FillTable,
         sums: bool,
+        max_binding: u64,
     ) -> Result<(), CompoundError>;
     /// Copies a frame into the pool.
     fn upload_frame(&mut self, image: &GrayImage) -> Result<FrameSlot, CompoundError>;
@@ -109,8 +123,8 @@ pub trait Kernels {
     fn set_rows(&mut self, rows: &[RowSegments]) -> Result<(), CompoundError>;
     /// Zeroes the volume state.
     fn reset(&mut self) -> Result<(), CompoundError>;
-    /// Runs dispatches in order; returns the parameter bytes uploaded.
-    fn run(&mut self, dispatches: &[Dispatch]) -> Result<u64, CompoundError>;
+    /// Runs dispatches in order.
+    fn run(&mut self, dispatches: &[Dispatch]) -> Result<RunReport, CompoundError>;
     /// Grey values of the whole volume (x fastest), hole-filled per `fill`.
     fn resolve(&mut self, fill: &[FillParams]) -> Result<Vec<u8>, CompoundError>;
     /// Voxel states of the whole volume.
@@ -169,8 +183,9 @@ impl Kernels for Backend {
         slabs: &[[u32; 2]],
         fill: &FillTable,
         sums: bool,
+        max_binding: u64,
     ) -> Result<(), CompoundError> {
-        self.inner_mut().allocate(dims, slabs, fill, sums)
+        self.inner_mut().allocate(dims, slabs, fill, sums, max_binding)
     }
     fn upload_frame(&mut self, image: &GrayImage) -> Result<FrameSlot, CompoundError> {
         self.inner_mut().upload_frame(image)
@@ -184,7 +199,7 @@ impl Kernels for Backend {
     fn reset(&mut self) -> Result<(), CompoundError> {
         self.inner_mut().reset()
     }
-    fn run(&mut self, dispatches: &[Dispatch]) -> Result<u64, CompoundError> {
+    fn run(&mut self, dispatches: &[Dispatch]) -> Result<RunReport, CompoundError> {
         self.inner_mut().run(dispatches)
     }
     fn resolve(&mut self, fill: &[FillParams]) -> Result<Vec<u8>, CompoundError> {

@@ -79,7 +79,8 @@ pub struct FillParams {
     pub dims: [u32; 4],
     /// This slab's first z and end z, the previous slab's first z, the next slab's end z.
     pub slab: [u32; 4],
-    /// Number of hole-filling elements, output words in this slab, 0, 0.
+    /// Number of hole-filling elements, output words in this slab, the elements' largest reach in voxels
+    /// (holes with nothing known that near stay 0 without a search), 0.
     pub counts: [u32; 4],
 }
 

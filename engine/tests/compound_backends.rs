@@ -15,8 +15,8 @@ use marus_engine::compound::fill::FillTable;
 use marus_engine::compound::mask::row_table;
 use marus_engine::compound::params::splat_frame;
 use marus_engine::compound::{
-    BackendChoice, CompoundConfig, Compounder, CompounderOptions, Compounding, HoleFillingElement, Method,
-    PlusOptimization,
+    Accumulation, BackendChoice, CompoundConfig, Compounder, CompounderOptions, Compounding, FanMask,
+    HoleFillingElement, Method, PixelMask, PlusOptimization,
 };
 use marus_engine::cpu::fill_holes::{SlabStates, fill_holes};
 use marus_engine::cpu::{compound_elect, compound_splat};
@@ -214,6 +214,132 @@ fn leader_gather_equals_plus_sequential_paste() {
         }
     }
     assert_eq!(compared, 6);
+}
+
+/// A small xorshift generator: the GPU parity test below draws its frames and poses from a fixed seed,
+/// so that a failure reproduces.
+struct Xorshift(u64);
+
+impl Xorshift {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+
+    fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * (self.next() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// Random `size` frames at random poses, any orientation, through a 28 x 24 x 60 box of 1 mm voxels,
+/// `scale` voxels per pixel.
+fn random_frames(seed: u64, count: usize, size: [u32; 2], scale: [f64; 2]) -> Vec<TrackedFrame> {
+    let mut rng = Xorshift(seed);
+    (0..count)
+        .map(|_| {
+            let rotation = UnitQuaternion::from_euler_angles(
+                rng.uniform(-3.2, 3.2),
+                rng.uniform(-1.6, 1.6),
+                rng.uniform(-3.2, 3.2),
+            );
+            let centre = Translation3::new(
+                rng.uniform(4.0, 24.0),
+                rng.uniform(4.0, 20.0),
+                rng.uniform(4.0, 56.0),
+            );
+            let scale = rng.uniform(scale[0], scale[1]);
+            let half = [f64::from(size[0]) / 2.0 * scale, f64::from(size[1]) / 2.0 * scale];
+            let to_centre = Matrix4::new_translation(&Vector3::new(-half[0], -half[1], 0.0));
+            let reference_from_image = Isometry3::from_parts(centre, rotation).to_homogeneous()
+                * to_centre
+                * Matrix4::new_nonuniform_scaling(&Vector3::new(scale, scale, 1.0));
+            let pixels: Vec<u8> = (0..size[0] * size[1]).map(|_| (rng.next() >> 56) as u8).collect();
+            TrackedFrame::new(
+                GrayImage::new(size[0], size[1], pixels).unwrap(),
+                reference_from_image,
+                0.0,
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn gpu_sorted_paste_and_leader_gather_equal_the_cpu_paste() {
+    // The GPU's PLUS-mode splat is the sorted paste (sort_count, sort_scan, sort_scatter, sort_apply),
+    // or the leader gather where a frame's contribution lists would not fit a binding or, on a
+    // software adapter, where a voxel's run could exceed llvmpipe's loop cap. Both must give the CPU
+    // backend's states, which are PLUS's literal paste loop's (compound_paste.rs), on random frames and
+    // poses, for every method and compounding rule, with and without a fan and a rejection threshold
+    // (PLUS's optimised paster pastes some fan pixels twice). Small frames (40 x 30) go through
+    // several slabs; large ones (200 x 150, up to 150 pixels per voxel) spread each voxel's
+    // contributions over many workgroups, so that they arrive out of paste order.
+    if !gpu_available("gpu_sorted_paste_and_leader_gather_equal_the_cpu_paste") {
+        return;
+    }
+    let g = VolumeGeometry::new(Vector3::zeros(), Vector3::repeat(1.0), [28, 24, 60]).unwrap();
+    let small = random_frames(0x9E37_79B9_7F4A_7C15, 24, [40, 30], [0.05, 0.4]);
+    let large = random_frames(0x2545_F491_4F6C_DD1D, 6, [200, 150], [0.08, 0.2]);
+    // 80 kB slabs hold a whole small frame's lists; 3 kB ones (one z-plane) do not (the gather).
+    let (sorted_binding, gather_binding) = (80_000, 3_000);
+    let (mut sorted_splats, mut gathered_splats) = (0, 0);
+    for method in [Method::Nearest, Method::Linear] {
+        for compounding in [Compounding::Mean, Compounding::Maximum, Compounding::Latest] {
+            for fan in [false, true] {
+                let mask = PixelMask {
+                    clip_rectangle: None,
+                    fan: fan.then_some(FanMask {
+                        angles_deg: [-35.0, 40.0],
+                        origin_px: [20.0, -4.0],
+                        radius_start_px: 6.0,
+                        radius_stop_px: 32.0,
+                    }),
+                    pixel_rejection_threshold: fan.then_some(40.0),
+                };
+                let config = CompoundConfig {
+                    method,
+                    compounding,
+                    accumulation: Accumulation::Plus,
+                    mask,
+                    optimization: PlusOptimization::Full,
+                    ..CompoundConfig::default()
+                };
+                let name = format!("{method:?}/{compounding:?}/fan {fan}");
+                let mut check = |frames: &[TrackedFrame], binding: Option<u64>, what: &str, reach: usize| {
+                    let (_, cpu, _) = run(frames, &g, &config, BackendChoice::Cpu, binding);
+                    let (_, gpu, c) = run(frames, &g, &config, BackendChoice::Gpu, binding);
+                    let splats = c.stats().dispatches;
+                    let gathered = c.stats().gathered_splats;
+                    sorted_splats += splats - gathered;
+                    gathered_splats += gathered;
+                    let touched = cpu.iter().filter(|s| **s != 0).count();
+                    let differing = cpu.iter().zip(&gpu).filter(|(a, b)| a != b).count();
+                    println!(
+                        "{name}, {what}: {} slabs, {splats} splats ({gathered} gathered), {touched} voxels touched, {differing} differ",
+                        c.slabs().len()
+                    );
+                    assert!(
+                        touched > reach,
+                        "{name}, {what}: the frames must reach the volume"
+                    );
+                    assert_eq!(
+                        differing, 0,
+                        "{name}, {what}: GPU paste differs from the CPU paste"
+                    );
+                    (c.slabs().len(), gathered)
+                };
+                // The fan (sized for the small frames) leaves few voxels to the large ones.
+                let (slabs, _) = check(&small, Some(sorted_binding), "small frames", 500);
+                assert!(slabs >= 3, "{name}: {slabs} slabs");
+                let (_, gathered) = check(&small, Some(gather_binding), "small frames, tiny slabs", 500);
+                assert!(gathered > 0, "{name}: the gather ran");
+                check(&large, None, "large frames", 20);
+            }
+        }
+    }
+    println!("{sorted_splats} splats sorted, {gathered_splats} gathered");
+    assert!(sorted_splats > 300, "the sorted paste ran");
 }
 
 fn hole_filling_variants() -> Vec<(&'static str, Vec<HoleFillingElement>)> {
@@ -749,7 +875,6 @@ fn auto_never_picks_a_software_adapter() {
 /// order-free mean is divided once. Both backends give the same bytes for each mode.
 #[test]
 fn order_free_and_plus_means_against_the_analytic_phantom() {
-    use marus_engine::compound::Accumulation;
     let g = geometry(0.5);
     let frames = sweep(0.2, 75, 0.15);
     let truth: Vec<f64> = (0..g.voxel_count() as usize)

@@ -1,7 +1,8 @@
-//! The CPU backend's parallel paste against PLUS's literal sequential paster (`compound_sequential`, the
-//! loop of PLUS's `vtkIGSIOPasteSliceIntoVolume` in the engine's fixed point): on random frames, poses,
-//! masks, pixel-rejection thresholds and slab splits, every voxel's grey value and accumulation are
-//! identical; and a whole compounding run gives the same bytes on 1, 2 and 4 threads.
+//! The CPU backend's parallel paste and the GPU's sorted paste (its kernels' CPU mirrors) against PLUS's
+//! literal sequential paster (`compound_sequential`, the loop of PLUS's `vtkIGSIOPasteSliceIntoVolume`
+//! in the engine's fixed point): on random frames, poses, masks, pixel-rejection thresholds and slab
+//! splits, every voxel's grey value and accumulation are identical; and a whole compounding run gives
+//! the same bytes on 1, 2 and 4 threads.
 
 #![allow(clippy::unwrap_used, missing_docs)]
 
@@ -15,6 +16,7 @@ use marus_engine::compound::{
 };
 use marus_engine::cpu::compound_splat::compound_sequential;
 use marus_engine::cpu::paste::{PasteScratch, paste_frame};
+use marus_engine::cpu::sorted_paste::{SortBuffers, paste_sorted};
 use marus_engine::layout::SplatParams;
 use marus_engine::{GrayImage, TrackedFrame, VolumeGeometry};
 use nalgebra::{Isometry3, Matrix4, Translation3, UnitQuaternion, Vector3};
@@ -82,9 +84,10 @@ proptest! {
     #![proptest_config(ProptestConfig { cases: 96, ..ProptestConfig::default() })]
 
     /// Three frames pasted one after the other into a split volume (one slab boundary at `split`):
-    /// the parallel paste and PLUS's sequential loop agree on every state, byte for byte.
+    /// the parallel paste, the sorted paste and PLUS's sequential loop agree on every state, byte for
+    /// byte.
     #[test]
-    fn parallel_paste_equals_plus_sequential_paste(
+    fn parallel_and_sorted_pastes_equal_plus_sequential_paste(
         (method, compounding) in methods(),
         (mask, optimization) in mask(),
         poses in prop::collection::vec(pose(), 3),
@@ -103,21 +106,29 @@ proptest! {
         let bytes: &[u8] = bytemuck::cast_slice(&pool);
         let plane = (DIMS[0] * DIMS[1]) as usize;
         let mut scratch = PasteScratch::default();
+        // Every pixel pasted twice (both row segments) with 8 corners bounds one frame's contributions.
+        let sort_buffers = SortBuffers::new(40 * 30 * 2 * 8);
         let mut touched = 0;
         for slab in [[0, split], [split, DIMS[2]]] {
             let n = (slab[1] - slab[0]) as usize * plane;
             let mut sequential = vec![0u32; n];
-            let parallel: Vec<AtomicU32> = (0..n).map(|_| AtomicU32::new(0)).collect();
+            let zeroed = || (0..n).map(|_| AtomicU32::new(0)).collect::<Vec<_>>();
+            let (parallel, sorted, key) = (zeroed(), zeroed(), zeroed());
             for pose in &poses {
                 let Some(mut p) = params_of(pose, &config) else { continue };
                 p.slab = [slab[0], slab[1], 0, 0];
                 compound_sequential(&p, &pool, &rows, &mut sequential);
                 paste_frame(&p, bytes, &rows, &parallel, &mut scratch);
+                paste_sorted(&p, &pool, &rows, &key, &sorted, &sort_buffers);
             }
-            let parallel: Vec<u32> = parallel.iter().map(|a| a.load(Ordering::Relaxed)).collect();
+            let load = |v: &[AtomicU32]| v.iter().map(|a| a.load(Ordering::Relaxed)).collect::<Vec<_>>();
             touched += sequential.iter().filter(|s| **s != 0).count();
-            let differing = sequential.iter().zip(&parallel).filter(|(a, b)| a != b).count();
-            prop_assert_eq!(differing, 0, "{:?}/{:?} slab {:?}", method, compounding, slab);
+            let differing = sequential.iter().zip(&load(&parallel)).filter(|(a, b)| a != b).count();
+            prop_assert_eq!(differing, 0, "parallel: {:?}/{:?} slab {:?}", method, compounding, slab);
+            let differing = sequential.iter().zip(&load(&sorted)).filter(|(a, b)| a != b).count();
+            prop_assert_eq!(differing, 0, "sorted: {:?}/{:?} slab {:?}", method, compounding, slab);
+            // The sorted paste leaves its keys cleared for the next frame.
+            prop_assert!(load(&key).iter().all(|k| *k == 0));
         }
         // Most random poses reach the box; the agreement above must not be an empty one overall.
         prop_assume!(touched > 0);

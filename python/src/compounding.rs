@@ -418,6 +418,7 @@ fn stats_dict<'py>(
     d.set_item("compounding", config.compounding.name())?;
     d.set_item("accumulation", config.accumulation.name())?;
     d.set_item("frames_resummed", stats.frames_resummed)?;
+    d.set_item("gathered_splats", stats.gathered_splats)?;
     d.set_item(
         "hole_filling",
         if config.hole_filling.is_empty() {

@@ -65,6 +65,13 @@ pub const COMPOUND_VNN: Kernel = Kernel {
     uses_splat_common: false,
 };
 
+/// `mark_bricks`: per voxel, mark the 8x8x8 bricks that hold a known voxel (for `fill_holes`).
+pub const MARK_BRICKS: Kernel = Kernel {
+    name: "mark_bricks",
+    body: include_str!("../mark_bricks.wgsl"),
+    uses_splat_common: false,
+};
+
 /// `fill_holes`: resolve states to grey values and apply PLUS hole filling.
 pub const FILL_HOLES: Kernel = Kernel {
     name: "fill_holes",
@@ -72,13 +79,46 @@ pub const FILL_HOLES: Kernel = Kernel {
     uses_splat_common: false,
 };
 
+/// `sort_count`: per pixel, count each voxel's contributions and list the touched voxels.
+pub const SORT_COUNT: Kernel = Kernel {
+    name: "sort_count",
+    body: include_str!("../sort_count.wgsl"),
+    uses_splat_common: true,
+};
+
+/// `sort_scan`: one workgroup, the touched voxels' first entries (a prefix sum of their counts).
+pub const SORT_SCAN: Kernel = Kernel {
+    name: "sort_scan",
+    body: include_str!("../sort_scan.wgsl"),
+    uses_splat_common: true,
+};
+
+/// `sort_scatter`: per pixel, write each contribution into its voxel's run.
+pub const SORT_SCATTER: Kernel = Kernel {
+    name: "sort_scatter",
+    body: include_str!("../sort_scatter.wgsl"),
+    uses_splat_common: true,
+};
+
+/// `sort_apply`: per touched voxel, sort its run into paste order and apply it.
+pub const SORT_APPLY: Kernel = Kernel {
+    name: "sort_apply",
+    body: include_str!("../sort_apply.wgsl"),
+    uses_splat_common: true,
+};
+
 /// Every kernel.
-pub const ALL: [Kernel; 6] = [
+pub const ALL: [Kernel; 11] = [
     COMPOUND_ELECT,
     COMPOUND_SPLAT,
+    SORT_COUNT,
+    SORT_SCAN,
+    SORT_SCATTER,
+    SORT_APPLY,
     COMPOUND_SUM,
     RESOLVE_SUMS,
     COMPOUND_VNN,
+    MARK_BRICKS,
     FILL_HOLES,
 ];
 

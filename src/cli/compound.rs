@@ -207,6 +207,13 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         },
         compounder.backend_info()
     );
+    if stats.gathered_splats > 0 {
+        // The GPU's slower PLUS-mode path: worth knowing when timing a GPU run.
+        println!(
+            "{} frame splats took the GPU's leader gather (their contribution lists do not fit a binding, or could exceed a software adapter's loop cap)",
+            stats.gathered_splats
+        );
+    }
     println!(
         "{:.1} frames/s compounding ({seconds:.2} s), {:.2} s in total",
         stats.frames_accepted as f64 / seconds.max(1e-9),

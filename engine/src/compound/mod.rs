@@ -149,6 +149,10 @@ pub struct CompoundStats {
     pub dispatches: u64,
     /// Frames taken out of the order-free sums and added again with a new segment correction.
     pub frames_resummed: u64,
+    /// PLUS-mode splats the GPU ran as the leader gather instead of the sorted paste (a frame whose
+    /// contribution lists would not fit one storage binding, or whose runs could exceed a software
+    /// adapter's loop cap).
+    pub gathered_splats: u64,
 }
 
 #[derive(Debug, Clone)]
@@ -217,7 +221,7 @@ impl Compounder {
         })?;
         let fill = FillTable::new(&config.hole_filling);
         let mut kernels = kernels;
-        kernels.allocate(geometry.dims, &slabs, &fill, config.uses_sums())?;
+        kernels.allocate(geometry.dims, &slabs, &fill, config.uses_sums(), max_binding)?;
         Ok(Self {
             geometry,
             config,
@@ -465,7 +469,9 @@ impl Compounder {
         }
         self.stats.frames_outside += outside;
         self.stats.dispatches += dispatches.len() as u64;
-        self.stats.param_bytes_uploaded += self.kernels.run(&dispatches)?;
+        let report = self.kernels.run(&dispatches)?;
+        self.stats.param_bytes_uploaded += report.param_bytes;
+        self.stats.gathered_splats += report.gathered_splats;
         self.compounded = self.frames.len();
         Ok(())
     }
@@ -520,7 +526,12 @@ impl Compounder {
                 FillParams {
                     dims: [nx, ny, nz, 0],
                     slab: [slab[0], slab[1], prev, next],
-                    counts: [self.fill.elements.len() as u32, words, 0, 0],
+                    counts: [
+                        self.fill.elements.len() as u32,
+                        words,
+                        self.config.hole_filling_reach(),
+                        0,
+                    ],
                 }
             })
             .collect()

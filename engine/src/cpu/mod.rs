@@ -1,7 +1,8 @@
 //! The CPU backend: rayon mirrors of the WGSL kernels, one module per shader, same names and shape, so
 //! any stage can be compared with the GPU's, and the reference the parity tests check against. The
-//! forward splat runs [`paste`] instead of the mirrors of `compound_elect` + `compound_splat`: the same
-//! bytes (PLUS's sequential paste) at O(contributions) instead of the gather's O(contributions x window).
+//! forward splat runs [`paste`] instead of the mirrors of the GPU's sorted paste ([`sorted_paste`]) or
+//! leader gather (`compound_elect` + `compound_splat`): the same bytes (PLUS's sequential paste),
+//! without the GPU's atomics and sorting.
 
 pub mod compound_elect;
 pub mod compound_splat;
@@ -11,13 +12,18 @@ pub mod fill_holes;
 pub mod fill_plus;
 pub mod paste;
 pub mod resolve_sums;
+pub mod sort_apply;
+pub mod sort_count;
+pub mod sort_scan;
+pub mod sort_scatter;
+pub mod sorted_paste;
 pub mod splat_common;
 
 use std::sync::atomic::{AtomicU32, Ordering};
 
 use rayon::prelude::*;
 
-use crate::backend::{BackendInfo, BackendKind, Dispatch, FrameSlot, Kernels, pack_pixels};
+use crate::backend::{BackendInfo, BackendKind, Dispatch, FrameSlot, Kernels, RunReport, pack_pixels};
 use crate::compound::CompoundError;
 use crate::compound::fill::FillTable;
 use crate::compound::mask::RowSegments;
@@ -126,6 +132,7 @@ impl Kernels for CpuKernels {
         slabs: &[[u32; 2]],
         fill: &FillTable,
         sums: bool,
+        _max_binding: u64,
     ) -> Result<(), CompoundError> {
         self.sums = sums;
         self.dims = dims;
@@ -180,7 +187,7 @@ impl Kernels for CpuKernels {
         Ok(())
     }
 
-    fn run(&mut self, dispatches: &[Dispatch]) -> Result<u64, CompoundError> {
+    fn run(&mut self, dispatches: &[Dispatch]) -> Result<RunReport, CompoundError> {
         let mut bytes = 0u64;
         for d in dispatches {
             match d {
@@ -204,7 +211,10 @@ impl Kernels for CpuKernels {
                 }
             }
         }
-        Ok(bytes)
+        Ok(RunReport {
+            param_bytes: bytes,
+            gathered_splats: 0,
+        })
     }
 
     // The per-slab parameters tile the volume for the GPU's bindings; the CPU fills the whole volume in

@@ -252,3 +252,39 @@ pub fn apply_linear(p: &SplatParams, out: &mut u32, acc: &mut u32, value: u32, w
         }
     }
 }
+
+/// The sorted paste's end-of-list mark in `lists` (`NO_VOXEL`).
+pub const NO_VOXEL: u32 = u32::MAX;
+/// Index of the touched-voxel counter in the sorted paste's header (after the dispatch size x, y, z).
+pub const HEADER_TOUCHED: usize = 3;
+
+/// A pixel's trilinear contribution `k` (0..8, PLUS's corner order) from its cell: the slab-local voxel
+/// (`None` when the corner is unused or outside this slab) and the fixed-point weight.
+#[inline]
+pub fn linear_target(p: &SplatParams, base: [i32; 3], frac: [i32; 3], k: usize) -> Option<(usize, i32)> {
+    let j = 7 - k;
+    let w = corner_weights(frac)[j];
+    if !corner_used(p, w) {
+        return None;
+    }
+    slab_index(p, corner_voxel(base, j)).map(|i| (i, w))
+}
+
+/// A pixel's nearest-neighbour voxel, slab-local (`None` outside the volume or this slab).
+#[inline]
+pub fn nearest_target(p: &SplatParams, pos: [i32; 3]) -> Option<usize> {
+    nearest_voxel(p, pos).and_then(|v| slab_index(p, v))
+}
+
+/// How many of the row's segments hold column `x` (PLUS's optimised paster pastes a pixel both hold
+/// twice).
+#[inline]
+pub fn segment_hits(row: &RowSegments, x: i32) -> u32 {
+    u32::from(x >= row[0] && x <= row[1]) + u32::from(x >= row[2] && x <= row[3])
+}
+
+/// A contribution's place in PLUS's paste order: rows, segment `a` before `b`, columns, corners.
+#[inline]
+pub fn paste_order(p: &SplatParams, x: i32, y: i32, seg: u32, k: u32) -> u32 {
+    ((y as u32 * 2 + seg) * p.image[0] + x as u32) * 8 + k
+}

@@ -4,26 +4,65 @@
 //! - frame pool: kept frames, 4 pixels per u32 word, in as many buffers as needed (a frame never
 //!   straddles two); uploaded once per frame, re-read by every replay;
 //! - row table: the pixel mask rows of every image size;
-//! - per slab: `state` (grey << 16 | accumulation), `scratch` (leader bids or VNN distances, zeroed),
-//!   `out` (packed u8 grey values of the snapshot); in the order-free MEAN `state` and `scratch` hold
-//!   the weight and weighted-value sums, and `packed` the states `resolve_sums` makes of them;
-//! - a uniform buffer of per-dispatch parameters, addressed with dynamic offsets.
+//! - per slab: `state` (grey << 16 | accumulation), `scratch` (the sorted paste's per-voxel counts and
+//!   cursors, leader bids or VNN distances; zeroed), `out` (packed u8 grey values of the snapshot); in
+//!   the order-free MEAN `state` and `scratch` hold the weight and weighted-value sums, and `packed`
+//!   the states `resolve_sums` makes of them;
+//! - a uniform buffer of per-dispatch parameters, addressed with dynamic offsets;
+//! - the sorted paste's lists (touched voxels and their first entries), entries (the contributions of
+//!   one frame into one slab, grouped by voxel) and header (`sort_apply`'s indirect dispatch size),
+//!   sized for the largest frame so far.
 
 use std::collections::HashMap;
 
 use wgpu::util::DeviceExt;
 
-use crate::backend::{BackendInfo, BackendKind, Dispatch, FrameSlot, Kernels, pack_pixels, unpack_slabs};
+use crate::backend::{
+    BackendInfo, BackendKind, Dispatch, FrameSlot, Kernels, RunReport, pack_pixels, unpack_slabs,
+};
 use crate::compound::CompoundError;
 use crate::compound::fill::FillTable;
 use crate::compound::mask::RowSegments;
 use crate::image::GrayImage;
-use crate::layout::{FillParams, VnnParams};
+use crate::layout::{FillParams, SplatParams, VnnParams};
 
 /// Largest pool buffer, bytes (also capped by the device binding limit).
 const POOL_BUFFER_BYTES: u64 = 256 << 20;
 /// Parameter blocks per submission.
 const DISPATCHES_PER_SUBMIT: usize = 2048;
+/// `sort_apply` runs one invocation per touched voxel in workgroups of 64, dispatched along x only
+/// (WebGPU's guaranteed 65535 workgroups per dimension), so one frame's contributions into one slab
+/// are capped at this; a larger frame takes the leader gather.
+const SORT_MAX_CONTRIBUTIONS: u64 = 65535 * 64;
+
+/// Loop iterations llvmpipe (lavapipe's shader compiler) allows one invocation in total, over all of
+/// a shader's loops together (Mesa's `LP_MAX_TGSI_LOOP_ITERATIONS`): past it every loop exits early,
+/// silently. Hardware GPUs have no such cap.
+const SOFTWARE_LOOP_CAP: u64 = 65535;
+
+/// The most loop iterations `sort_apply` can take on a voxel reached by `m` contributions: an insertion
+/// sort of a run arriving in reverse order (m (m - 1) / 2 shifts and m - 1 insertions), then m
+/// applications.
+pub fn sort_apply_iterations(m: u64) -> u64 {
+    m * m.saturating_sub(1) / 2 + 2 * m
+}
+
+/// The most contributions one voxel can take from one frame: the pixels that reach a voxel lie within
+/// `window` columns and rows (`compound::params`), each pasted once, or twice where the row segments
+/// overlap.
+pub fn contributions_per_voxel(window: [u32; 2], pasted_twice: bool) -> u64 {
+    u64::from(window[0]) * u64::from(window[1]) * if pasted_twice { 2 } else { 1 }
+}
+
+/// The sorted paste's buffers, for up to `capacity` contributions of one frame into one slab.
+struct SortBuffers {
+    capacity: u64,
+    header: wgpu::Buffer,
+    /// lists, entries, header: what `sort_count`, `sort_scan` and `sort_scatter` bind as group 1.
+    write_group: wgpu::BindGroup,
+    /// lists, entries: `sort_apply`'s group 1 (the header is its indirect dispatch buffer then).
+    apply_group: wgpu::BindGroup,
+}
 
 struct Slab {
     /// First z and one past the last.
@@ -59,6 +98,24 @@ pub struct GpuKernels {
     resolve_sums: wgpu::ComputePipeline,
     vnn: wgpu::ComputePipeline,
     fill: wgpu::ComputePipeline,
+    mark_bricks: wgpu::ComputePipeline,
+    /// One word per 8x8x8 brick of the volume: whether it holds a known voxel (`mark_bricks`).
+    bricks: Option<wgpu::Buffer>,
+    sort_write_layout: wgpu::BindGroupLayout,
+    sort_apply_layout: wgpu::BindGroupLayout,
+    sort_count: wgpu::ComputePipeline,
+    sort_scan: wgpu::ComputePipeline,
+    sort_scatter: wgpu::ComputePipeline,
+    sort_apply: wgpu::ComputePipeline,
+    sort: Option<SortBuffers>,
+    /// The largest buffer the sorted paste may use (the compounder's binding limit).
+    sort_limit_bytes: u64,
+    /// Pasted pixels per row of the row table (a pixel both segments hold counts twice).
+    row_pasted: Vec<u32>,
+    /// Whether the row's two segments overlap (PLUS's optimised paster pastes those pixels twice).
+    row_twice: Vec<bool>,
+    /// The adapter's cap on one invocation's loop iterations (software adapters), if any.
+    loop_cap: Option<u64>,
     dims: [u32; 3],
     pool: Vec<wgpu::Buffer>,
     pool_used_words: Vec<u64>,
@@ -238,6 +295,7 @@ impl GpuKernels {
                 storage_entry(4, true),
                 storage_entry(5, true),
                 storage_entry(6, false),
+                storage_entry(7, false),
             ],
         });
         let resolve_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
@@ -249,14 +307,26 @@ impl GpuKernels {
                 storage_entry(3, false),
             ],
         });
-        let pipeline = |kernel: marus_shaders::Kernel, layout: &wgpu::BindGroupLayout| {
+        let sort_write_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("sort lists"),
+            entries: &[
+                storage_entry(0, false),
+                storage_entry(1, false),
+                storage_entry(2, false),
+            ],
+        });
+        let sort_apply_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("sort_apply lists"),
+            entries: &[storage_entry(0, true), storage_entry(1, false)],
+        });
+        let pipeline = |kernel: marus_shaders::Kernel, layouts: &[&wgpu::BindGroupLayout]| {
             let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
                 label: Some(kernel.name),
                 source: wgpu::ShaderSource::Wgsl(kernel.source().into()),
             });
             let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
                 label: Some(kernel.name),
-                bind_group_layouts: &[Some(layout)],
+                bind_group_layouts: &layouts.iter().map(|l| Some(*l)).collect::<Vec<_>>(),
                 immediate_size: 0,
             });
             device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
@@ -268,12 +338,17 @@ impl GpuKernels {
                 cache: None,
             })
         };
-        let elect = pipeline(marus_shaders::COMPOUND_ELECT, &frame_layout);
-        let splat = pipeline(marus_shaders::COMPOUND_SPLAT, &frame_layout);
-        let sum = pipeline(marus_shaders::COMPOUND_SUM, &frame_layout);
-        let resolve_sums = pipeline(marus_shaders::RESOLVE_SUMS, &resolve_layout);
-        let vnn = pipeline(marus_shaders::COMPOUND_VNN, &frame_layout);
-        let fill = pipeline(marus_shaders::FILL_HOLES, &fill_layout);
+        let elect = pipeline(marus_shaders::COMPOUND_ELECT, &[&frame_layout]);
+        let splat = pipeline(marus_shaders::COMPOUND_SPLAT, &[&frame_layout]);
+        let sum = pipeline(marus_shaders::COMPOUND_SUM, &[&frame_layout]);
+        let resolve_sums = pipeline(marus_shaders::RESOLVE_SUMS, &[&resolve_layout]);
+        let vnn = pipeline(marus_shaders::COMPOUND_VNN, &[&frame_layout]);
+        let fill = pipeline(marus_shaders::FILL_HOLES, &[&fill_layout]);
+        let mark_bricks = pipeline(marus_shaders::MARK_BRICKS, &[&fill_layout]);
+        let sort_count = pipeline(marus_shaders::SORT_COUNT, &[&frame_layout, &sort_write_layout]);
+        let sort_scan = pipeline(marus_shaders::SORT_SCAN, &[&frame_layout, &sort_write_layout]);
+        let sort_scatter = pipeline(marus_shaders::SORT_SCATTER, &[&frame_layout, &sort_write_layout]);
+        let sort_apply = pipeline(marus_shaders::SORT_APPLY, &[&frame_layout, &sort_apply_layout]);
         let info = BackendInfo {
             kind: BackendKind::Gpu,
             adapter: adapter_info.name.clone(),
@@ -295,6 +370,19 @@ impl GpuKernels {
             resolve_sums,
             vnn,
             fill,
+            mark_bricks,
+            bricks: None,
+            sort_write_layout,
+            sort_apply_layout,
+            sort_count,
+            sort_scan,
+            sort_scatter,
+            sort_apply,
+            sort: None,
+            sort_limit_bytes: max_binding,
+            row_pasted: Vec::new(),
+            row_twice: Vec::new(),
+            loop_cap: is_software_adapter(&adapter_info).then_some(SOFTWARE_LOOP_CAP),
             dims: [0; 3],
             pool: Vec::new(),
             pool_used_words: Vec::new(),
@@ -458,6 +546,93 @@ impl GpuKernels {
         })
     }
 
+    /// The contributions a PLUS-mode splat makes at most (each pasted pixel reaches 1 voxel, or 8
+    /// corners), or `None` when the sorted paste cannot take the frame: its lists would exceed a
+    /// binding or `sort_apply`'s dispatch, its paste order would not fit 32 bits, or (on a software
+    /// adapter) a voxel's run could need more loop iterations than the adapter allows.
+    fn sort_contributions(&self, p: &SplatParams) -> Option<u64> {
+        let (w, h, first_row) = (u64::from(p.image[0]), p.image[1] as usize, p.image[3] as usize);
+        if 16 * w * h as u64 > u64::from(u32::MAX) {
+            return None;
+        }
+        let rows = first_row..first_row + h;
+        if let Some(cap) = self.loop_cap {
+            let twice = self.row_twice.get(rows.clone())?.iter().any(|&t| t);
+            let per_voxel = contributions_per_voxel([p.window[0], p.window[1]], twice);
+            // A margin for the kernel's few other loop iterations.
+            if sort_apply_iterations(per_voxel) + 64 > cap {
+                return None;
+            }
+        }
+        let pasted: u64 = self.row_pasted.get(rows)?.iter().map(|&n| u64::from(n)).sum();
+        let contributions = pasted * if p.mode[0] == 1 { 8 } else { 1 };
+        let fits = contributions <= SORT_MAX_CONTRIBUTIONS
+            && Self::sort_bytes(contributions)
+                .iter()
+                .all(|&b| b <= self.sort_limit_bytes);
+        fits.then_some(contributions)
+    }
+
+    /// Bytes of the sorted paste's lists and entries for `capacity` contributions.
+    fn sort_bytes(capacity: u64) -> [u64; 2] {
+        [(2 * (capacity + 64) + 2) * 4, 2 * capacity * 4]
+    }
+
+    /// Makes sure the sorted paste's buffers hold `contributions`.
+    fn ensure_sort_capacity(&mut self, contributions: u64) {
+        if self.sort.as_ref().is_some_and(|s| s.capacity >= contributions) {
+            return;
+        }
+        // Grow geometrically (within the limit) so that a sweep of slowly growing frames reallocates
+        // rarely.
+        let mut capacity = contributions.max(1 << 16);
+        let grown = self.sort.as_ref().map_or(0, |s| s.capacity * 2);
+        if grown > capacity
+            && grown <= SORT_MAX_CONTRIBUTIONS
+            && Self::sort_bytes(grown)
+                .iter()
+                .all(|&b| b <= self.sort_limit_bytes)
+        {
+            capacity = grown;
+        }
+        let [lists_bytes, entries_bytes] = Self::sort_bytes(capacity);
+        let lists = self.storage_buffer("sort lists", lists_bytes);
+        let entries = self.storage_buffer("sort entries", entries_bytes);
+        let header = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("sort header"),
+            size: 16,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::INDIRECT | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let whole = |label, layout, buffers: &[&wgpu::Buffer]| {
+            let entries: Vec<wgpu::BindGroupEntry> = buffers
+                .iter()
+                .zip(0u32..)
+                .map(|(b, binding)| wgpu::BindGroupEntry {
+                    binding,
+                    resource: b.as_entire_binding(),
+                })
+                .collect();
+            self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(label),
+                layout,
+                entries: &entries,
+            })
+        };
+        let write_group = whole(
+            "sort lists",
+            &self.sort_write_layout,
+            &[&lists, &entries, &header],
+        );
+        let apply_group = whole("sort_apply lists", &self.sort_apply_layout, &[&lists, &entries]);
+        self.sort = Some(SortBuffers {
+            capacity,
+            header,
+            write_group,
+            apply_group,
+        });
+    }
+
     /// The order-free MEAN: encodes `resolve_sums` on every slab (sums -> `packed` states).
     fn encode_resolve_sums(&self, encoder: &mut wgpu::CommandEncoder) {
         let stride = self.param_stride as usize;
@@ -511,7 +686,10 @@ impl Kernels for GpuKernels {
         slabs: &[[u32; 2]],
         fill: &FillTable,
         sums: bool,
+        max_binding: u64,
     ) -> Result<(), CompoundError> {
+        self.sort_limit_bytes = max_binding.min(self.max_binding);
+        self.sort = None;
         let plane = u64::from(dims[0]) * u64::from(dims[1]);
         self.dims = dims;
         self.slabs = slabs
@@ -542,6 +720,8 @@ impl Kernels for GpuKernels {
                 usage: wgpu::BufferUsages::STORAGE,
             })
         };
+        let bricks: u64 = dims.iter().map(|&d| u64::from(d.div_ceil(8))).product();
+        self.bricks = Some(self.storage_buffer("known bricks", bricks * 4));
         self.elements = Some(init("fill elements", &elements));
         self.weights = Some(init("fill weights", &weights));
         self.bind_groups.clear();
@@ -585,6 +765,9 @@ impl Kernels for GpuKernels {
     }
 
     fn set_rows(&mut self, rows: &[RowSegments]) -> Result<(), CompoundError> {
+        let span = |a: i32, b: i32| u32::try_from(b - a + 1).unwrap_or(0);
+        self.row_pasted = rows.iter().map(|r| span(r[0], r[1]) + span(r[2], r[3])).collect();
+        self.row_twice = rows.iter().map(|r| r[0].max(r[2]) <= r[1].min(r[3])).collect();
         self.rows = Some(self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("row table"),
             contents: bytemuck::cast_slice(rows),
@@ -606,9 +789,20 @@ impl Kernels for GpuKernels {
         Ok(())
     }
 
-    fn run(&mut self, dispatches: &[Dispatch]) -> Result<u64, CompoundError> {
-        let mut uploaded = 0;
+    fn run(&mut self, dispatches: &[Dispatch]) -> Result<RunReport, CompoundError> {
+        let mut report = RunReport::default();
         for chunk in dispatches.chunks(DISPATCHES_PER_SUBMIT) {
+            // Which splats take the sorted paste, and buffers for the largest of them.
+            let sorted: Vec<bool> = chunk
+                .iter()
+                .map(|d| match d {
+                    Dispatch::Splat { params, .. } => self.sort_contributions(params).is_some_and(|n| {
+                        self.ensure_sort_capacity(n);
+                        true
+                    }),
+                    _ => false,
+                })
+                .collect();
             let params_buffer = self.params_buffer(chunk.len());
             let stride = self.param_stride as usize;
             let mut bytes = vec![0u8; chunk.len() * stride];
@@ -622,7 +816,7 @@ impl Kernels for GpuKernels {
                 bytes[i * stride..i * stride + block.len()].copy_from_slice(block);
             }
             self.queue.write_buffer(&params_buffer, 0, &bytes);
-            uploaded += bytes.len() as u64;
+            report.param_bytes += bytes.len() as u64;
             let mut groups = Vec::with_capacity(chunk.len());
             for d in chunk {
                 let (slot, slab) = match d {
@@ -645,7 +839,26 @@ impl Kernels for GpuKernels {
                 for (i, (d, bg)) in chunk.iter().zip(&groups).enumerate() {
                     let offset = (i * stride) as u32;
                     match d {
+                        Dispatch::Splat { params, .. } if sorted[i] => {
+                            let Some(sort) = &self.sort else {
+                                return Err(gpu_error("sorted paste buffers not allocated"));
+                            };
+                            let x = params.image[0].div_ceil(64);
+                            let y = params.image[1];
+                            pass.set_bind_group(0, bg, &[offset]);
+                            pass.set_bind_group(1, &sort.write_group, &[]);
+                            pass.set_pipeline(&self.sort_count);
+                            pass.dispatch_workgroups(x, y, 1);
+                            pass.set_pipeline(&self.sort_scan);
+                            pass.dispatch_workgroups(1, 1, 1);
+                            pass.set_pipeline(&self.sort_scatter);
+                            pass.dispatch_workgroups(x, y, 1);
+                            pass.set_bind_group(1, &sort.apply_group, &[]);
+                            pass.set_pipeline(&self.sort_apply);
+                            pass.dispatch_workgroups_indirect(&sort.header, 0);
+                        }
                         Dispatch::Splat { params, .. } => {
+                            report.gathered_splats += 1;
                             let x = params.image[0].div_ceil(64);
                             let y = params.image[1];
                             pass.set_bind_group(0, bg, &[offset]);
@@ -674,7 +887,7 @@ impl Kernels for GpuKernels {
             self.queue.submit([encoder.finish()]);
             self.check()?;
         }
-        Ok(uploaded)
+        Ok(report)
     }
 
     fn resolve(&mut self, fill: &[FillParams]) -> Result<Vec<u8>, CompoundError> {
@@ -697,21 +910,18 @@ impl Kernels for GpuKernels {
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("fill_holes"),
             });
-        self.encode_resolve_sums(&mut encoder);
-        {
-            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some("fill_holes"),
-                timestamp_writes: None,
-            });
-            pass.set_pipeline(&self.fill);
-            for (s, p) in fill.iter().enumerate() {
+        let Some(bricks) = &self.bricks else {
+            return Err(gpu_error("brick mask not allocated"));
+        };
+        let groups: Vec<wgpu::BindGroup> = (0..fill.len())
+            .map(|s| {
                 let prev = if s > 0 {
                     self.slabs[s - 1].states()
                 } else {
                     self.slabs[s].states()
                 };
                 let next = self.slabs.get(s + 1).map_or(self.slabs[s].states(), Slab::states);
-                let bg = self.fill_params_bind_group(
+                self.fill_params_bind_group(
                     "fill_holes",
                     &self.fill_layout,
                     &params,
@@ -722,12 +932,30 @@ impl Kernels for GpuKernels {
                         self.slabs[s].states(),
                         next,
                         &self.slabs[s].out,
+                        bricks,
                     ],
-                );
-                let groups = p.counts[1].div_ceil(64).max(1);
-                let (gx, gy) = (groups.min(65535), groups.div_ceil(65535));
-                pass.set_bind_group(0, &bg, &[(s * stride) as u32]);
-                pass.dispatch_workgroups(gx, gy, 1);
+                )
+            })
+            .collect();
+        self.encode_resolve_sums(&mut encoder);
+        encoder.clear_buffer(bricks, 0, None);
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("fill_holes"),
+                timestamp_writes: None,
+            });
+            // Every slab's bricks are marked before any slab is filled: a hole reads its neighbours'.
+            pass.set_pipeline(&self.mark_bricks);
+            for (s, bg) in groups.iter().enumerate() {
+                let voxel_groups = self.slabs[s].voxels.div_ceil(64).max(1) as u32;
+                pass.set_bind_group(0, bg, &[(s * stride) as u32]);
+                pass.dispatch_workgroups(voxel_groups.min(65535), voxel_groups.div_ceil(65535), 1);
+            }
+            pass.set_pipeline(&self.fill);
+            for ((s, p), bg) in fill.iter().enumerate().zip(&groups) {
+                let word_groups = p.counts[1].div_ceil(64).max(1);
+                pass.set_bind_group(0, bg, &[(s * stride) as u32]);
+                pass.dispatch_workgroups(word_groups.min(65535), word_groups.div_ceil(65535), 1);
             }
         }
         self.queue.submit([encoder.finish()]);
