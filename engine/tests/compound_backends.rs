@@ -342,6 +342,77 @@ fn gpu_sorted_paste_and_leader_gather_equal_the_cpu_paste() {
     assert!(sorted_splats > 300, "the sorted paste ran");
 }
 
+#[test]
+fn hole_filling_past_the_software_loop_cap_is_done_on_the_host() {
+    // llvmpipe leaves every loop of an invocation once 65535 iterations are spent; large hole-filling
+    // elements in series can need more in one fill_holes invocation. On a software adapter the GPU
+    // backend then fills on the host with the CPU backend's exact filling (the same bytes as the CPU
+    // backend); on hardware the kernel runs (within a grey level).
+    use marus_engine::gpu::{GpuKernels, fill_holes_iterations};
+    let plus_table = FillTable::new(&[HoleFillingElement::Stick {
+        length_limit: 9,
+        sticks_to_use: 1,
+    }]);
+    let large = vec![
+        HoleFillingElement::Stick {
+            length_limit: 64,
+            sticks_to_use: 3,
+        },
+        HoleFillingElement::NearestNeighbor {
+            size: 15,
+            min_known_ratio: 0.0,
+        },
+        HoleFillingElement::Gaussian {
+            size: 15,
+            stdev: 2.0,
+            min_known_ratio: 0.0,
+        },
+        HoleFillingElement::DistanceWeightInverse {
+            size: 15,
+            min_known_ratio: 0.0,
+        },
+    ];
+    let large_table = FillTable::new(&large);
+    println!(
+        "worst-case fill_holes loop iterations: PLUS's STICK 9 {}, the large table {}",
+        fill_holes_iterations(&plus_table.elements),
+        fill_holes_iterations(&large_table.elements)
+    );
+    assert!(fill_holes_iterations(&plus_table.elements) < 65535 / 10);
+    assert!(fill_holes_iterations(&large_table.elements) > 65535);
+    if !gpu_available("hole_filling_past_the_software_loop_cap_is_done_on_the_host") {
+        return;
+    }
+    let software = GpuKernels::new().unwrap().is_software();
+    let g = geometry(0.6);
+    // A sparse sweep (frames 2.2 mm apart), so that the elements search far.
+    let frames = sweep(2.2, 5, 0.2);
+    let config = CompoundConfig {
+        method: Method::Nearest,
+        accumulation: Accumulation::Plus,
+        hole_filling: large,
+        ..CompoundConfig::default()
+    };
+    let (cpu, _, _) = run(&frames, &g, &config, BackendChoice::Cpu, None);
+    let (gpu, _, _) = run(&frames, &g, &config, BackendChoice::Gpu, None);
+    let differing = cpu.voxels.iter().zip(&gpu.voxels).filter(|(a, b)| a != b).count();
+    let max_grey = cpu
+        .voxels
+        .iter()
+        .zip(&gpu.voxels)
+        .map(|(a, b)| a.abs_diff(*b))
+        .max()
+        .unwrap_or(0);
+    let filled = cpu.voxels.iter().filter(|v| **v != 0).count();
+    println!("software adapter {software}: {filled} non-zero voxels, {differing} differ, max {max_grey}");
+    assert!(filled > 10_000, "the elements fill the sparse sweep");
+    if software {
+        assert_eq!(differing, 0, "filled on the host: the CPU backend's bytes");
+    } else {
+        assert!(max_grey <= 1, "the GPU kernel: within a grey level");
+    }
+}
+
 fn hole_filling_variants() -> Vec<(&'static str, Vec<HoleFillingElement>)> {
     vec![
         ("none", vec![]),

@@ -54,6 +54,27 @@ pub fn contributions_per_voxel(window: [u32; 2], pasted_twice: bool) -> u64 {
     u64::from(window[0]) * u64::from(window[1]) * if pasted_twice { 2 } else { 1 }
 }
 
+/// The most loop iterations one `fill_holes` invocation (4 voxels) can take with these elements: per
+/// hole the brick test, then every element in turn, each in its worst case (a stick walking its whole
+/// length both ways and ranking all 13 sticks; a kernel visiting its whole cube, `NEAREST_NEIGHBOR`
+/// every growing cube up to its size).
+pub fn fill_holes_iterations(elements: &[crate::layout::FillElement]) -> u64 {
+    use crate::layout::fill_kind;
+    let per_voxel: u64 = elements
+        .iter()
+        .map(|e| {
+            let size = u64::from(e.a);
+            1 + match e.kind {
+                fill_kind::STICK => 26 * size.saturating_sub(1) + 14 * 27,
+                fill_kind::NEAREST => (1..=size.saturating_sub(1) / 2).map(|r| (2 * r + 1).pow(3)).sum(),
+                _ => size.pow(3) + 8,
+            }
+        })
+        .sum::<u64>()
+        + 125;
+    4 * (per_voxel + 1)
+}
+
 /// The sorted paste's buffers, for up to `capacity` contributions of one frame into one slab.
 struct SortBuffers {
     capacity: u64,
@@ -125,6 +146,9 @@ pub struct GpuKernels {
     slabs: Vec<Slab>,
     elements: Option<wgpu::Buffer>,
     weights: Option<wgpu::Buffer>,
+    /// The hole-filling table when `fill_holes` could exceed the adapter's loop cap: the volume is then
+    /// filled on the host by the CPU backend's exact filling (PLUS's arithmetic) instead.
+    host_fill: Option<FillTable>,
     bind_groups: HashMap<(u32, usize), wgpu::BindGroup>,
     frame_bytes: u64,
     errors: std::sync::Arc<std::sync::Mutex<Option<String>>>,
@@ -392,11 +416,18 @@ impl GpuKernels {
             slabs: Vec::new(),
             elements: None,
             weights: None,
+            host_fill: None,
             bind_groups: HashMap::new(),
             frame_bytes: 0,
             errors,
         })
         .and_then(|k| k.check().map(|()| k))
+    }
+
+    /// Whether the adapter renders in software (lavapipe, llvmpipe, ..), with llvmpipe's cap on the
+    /// loop iterations of one invocation.
+    pub fn is_software(&self) -> bool {
+        self.loop_cap.is_some()
     }
 
     /// The first error the device reported, if any.
@@ -690,6 +721,10 @@ impl Kernels for GpuKernels {
     ) -> Result<(), CompoundError> {
         self.sort_limit_bytes = max_binding.min(self.max_binding);
         self.sort = None;
+        self.host_fill = self
+            .loop_cap
+            .filter(|&cap| fill_holes_iterations(&fill.elements) > cap)
+            .map(|_| fill.clone());
         let plane = u64::from(dims[0]) * u64::from(dims[1]);
         self.dims = dims;
         self.slabs = slabs
@@ -891,6 +926,20 @@ impl Kernels for GpuKernels {
     }
 
     fn resolve(&mut self, fill: &[FillParams]) -> Result<Vec<u8>, CompoundError> {
+        if let Some(table) = &self.host_fill {
+            let table = table.clone();
+            let states = self.states()?;
+            let volume = crate::cpu::fill_plus::VolumeStates {
+                dims: self.dims,
+                states: &states,
+            };
+            return Ok(crate::cpu::fill_plus::fill_volume(
+                &volume,
+                &table.elements,
+                &table.weights,
+                Some(table.reach),
+            ));
+        }
         let stride = self.param_stride as usize;
         let mut bytes = vec![0u8; fill.len().max(1) * stride];
         for (i, p) in fill.iter().enumerate() {
