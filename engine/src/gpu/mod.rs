@@ -614,18 +614,17 @@ impl GpuKernels {
         if self.sort.as_ref().is_some_and(|s| s.capacity >= contributions) {
             return;
         }
-        // Grow geometrically (within the limit) so that a sweep of slowly growing frames reallocates
-        // rarely.
-        let mut capacity = contributions.max(1 << 16);
+        // At least 64 Ki contributions, and growing geometrically, so that a sweep of slowly growing
+        // frames reallocates rarely; never past the binding limit.
+        let within = |c: u64| {
+            c <= SORT_MAX_CONTRIBUTIONS && Self::sort_bytes(c).iter().all(|&b| b <= self.sort_limit_bytes)
+        };
         let grown = self.sort.as_ref().map_or(0, |s| s.capacity * 2);
-        if grown > capacity
-            && grown <= SORT_MAX_CONTRIBUTIONS
-            && Self::sort_bytes(grown)
-                .iter()
-                .all(|&b| b <= self.sort_limit_bytes)
-        {
-            capacity = grown;
-        }
+        let capacity = [contributions.max(1 << 16), grown]
+            .into_iter()
+            .filter(|&c| c > contributions && within(c))
+            .max()
+            .unwrap_or(contributions);
         let [lists_bytes, entries_bytes] = Self::sort_bytes(capacity);
         let lists = self.storage_buffer("sort lists", lists_bytes);
         let entries = self.storage_buffer("sort entries", entries_bytes);
