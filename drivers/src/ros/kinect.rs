@@ -9,7 +9,9 @@
 //!
 //! Decoding runs on the node's runtime as images arrive; pairing and IR registration run in `poll`, on the
 //! caller's thread, only for the frame that is returned. A malformed image is dropped and reported once
-//! by the next `poll` as [`DeviceError::Protocol`]; the stream goes on.
+//! by the next `poll` as [`DeviceError::Protocol`]; the stream goes on. Messages a full subscriber queue
+//! dropped (the decoder fell behind) are counted, not reported: a ROS subscriber queue drops its oldest
+//! messages by design, and the camera only ever wants the newest frame.
 
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
@@ -47,6 +49,8 @@ struct KinectShared {
     ir_size: Option<(u32, u32)>,
     unreported_error: Option<String>,
     rejected: u64,
+    /// Messages the subscriber queues dropped because decoding fell behind.
+    lagged: u64,
 }
 
 fn lock(shared: &Mutex<KinectShared>) -> MutexGuard<'_, KinectShared> {
@@ -95,6 +99,7 @@ impl RosKinect {
             ir_size: None,
             unreported_error: None,
             rejected: 0,
+            lagged: 0,
         }));
         let mut camera = Self {
             name,
@@ -126,7 +131,16 @@ impl RosKinect {
                 let mut s = lock(&shared);
                 let outcome = match received {
                     Ok(message) => handle(&mut s, message, receipt_s, receipt_wall_s),
-                    Err(e) => Err(e.to_string()),
+                    Err(e) => {
+                        let e = e.to_string();
+                        match lagged_messages(&e) {
+                            Some(n) => {
+                                s.lagged += n;
+                                Ok(())
+                            }
+                            None => Err(e),
+                        }
+                    }
                 };
                 if let Err(e) = outcome {
                     s.rejected += 1;
@@ -286,11 +300,26 @@ impl RosKinect {
         lock(&self.shared).rejected
     }
 
+    /// Messages the subscriber queues dropped since the start because decoding fell behind.
+    pub fn lagged_messages(&self) -> u64 {
+        lock(&self.shared).lagged
+    }
+
     /// Colour frames dropped because a newer complete frame was taken, and images whose partners never came.
     pub fn dropped_frames(&self) -> (u64, u64) {
         let s = lock(&self.shared);
         (s.pairer.superseded(), s.pairer.overflowed())
     }
+}
+
+/// How many messages a subscriber's full queue dropped, from roslibrust's `SubscriberError::Lagged`
+/// (which roslibrust does not export, so it is recognised by its message), or `None` for any other error.
+fn lagged_messages(error: &str) -> Option<u64> {
+    error
+        .strip_prefix("you are too slow, ")?
+        .strip_suffix(" messages were skipped")?
+        .parse()
+        .ok()
 }
 
 impl RgbdCamera for RosKinect {
@@ -369,5 +398,30 @@ impl Drop for RosKinect {
         for task in &self.tasks {
             task.abort();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::lagged_messages;
+
+    #[test]
+    fn a_lagged_subscriber_is_a_count_of_dropped_messages_not_an_error() {
+        assert_eq!(
+            lagged_messages("you are too slow, 1 messages were skipped"),
+            Some(1)
+        );
+        assert_eq!(
+            lagged_messages("you are too slow, 37 messages were skipped"),
+            Some(37)
+        );
+        assert_eq!(
+            lagged_messages("serde_rosmsg Error: unexpected end of input"),
+            None
+        );
+        assert_eq!(
+            lagged_messages("you are too slow, many messages were skipped"),
+            None
+        );
     }
 }
