@@ -20,7 +20,10 @@
 //!   `speed x dt` (translation) and `max_rotation_speed_deg_s x dt` (rotation) from the previous one,
 //!   where `speed = min(command speed, envelope max_speed_mm_s)` and `dt` is the time between the two
 //!   setpoints' header stamps (at most two stream periods, so a stalled stream never leaps). The
-//!   commanded tool speed, distance over stamp difference, therefore never exceeds the envelope.
+//!   commanded tool speed, distance over stamp difference, therefore never exceeds the envelope. For the
+//!   first three periods after `iiwa_stack` connects the setpoint is repeated in place, so the
+//!   messages a just-connected subscriber may still lose are holds, and the first one it receives is
+//!   within a step of its pose.
 //! - **the robot:** SmartServo's relative joint velocity and acceleration (`setSmartServoLimits`, sent
 //!   by `connect`; `iiwa_stack`'s default 0.5 is lowered to `joint_relative_velocity`), a joint-space
 //!   cap only; in `DESIRED_FORCE`, the impedance mode's `max_cartesian_velocity` and
@@ -62,6 +65,8 @@ use crate::device::{
 };
 
 const MM_PER_M: f64 = 1000.0;
+/// Stream periods after `iiwa_stack` connects during which the setpoint is repeated in place.
+const LISTENER_SETTLE_PERIODS: f64 = 3.0;
 
 /// A measurement with the system-clock time it was taken (header) and received.
 #[derive(Debug, Clone, Copy)]
@@ -96,6 +101,9 @@ struct IiwaShared {
     pending: Option<PendingSend>,
     /// The wall-clock (Unix) time stamped on the last published setpoint, s.
     last_published_wall_s: Option<f64>,
+    /// When `iiwa_stack` was last seen to connect to the setpoint topic (wall clock, s); `None` while
+    /// nobody listens.
+    listener_since_wall_s: Option<f64>,
     /// The watchdog saw stale state and has not been re-armed by a command.
     watchdog_fired: bool,
     /// A stop the controller has not been told about yet (answered once by `command`).
@@ -472,8 +480,14 @@ impl RosIiwa {
                     let mut s = lock(&shared);
                     watchdog(&mut s, &limits, now_s);
                     if !listened_to {
+                        s.listener_since_wall_s = None;
                         continue;
                     }
+                    // A subscriber reported as connected may still lose the first messages (its TCPROS
+                    // link is up before its callback runs): for the first periods the stream repeats the
+                    // setpoint in place, so whatever is lost is a hold, never a step.
+                    let since = *s.listener_since_wall_s.get_or_insert(wall_s);
+                    let settling = wall_s - since < LISTENER_SETTLE_PERIODS * period_s;
                     let mut release_force = false;
                     let to_publish = if s.halted {
                         if s.pending == Some(PendingSend::Hold) {
@@ -490,6 +504,7 @@ impl RosIiwa {
                             .last_published_wall_s
                             .map_or(period_s, |t| (wall_s - t).clamp(0.0, 2.0 * period_s));
                         match (s.setpoint, s.target) {
+                            (Some(setpoint), _) if settling => Some(setpoint),
                             (Some(setpoint), Some(target)) if setpoint != target => {
                                 let max_step_mm = s.speed_mm_s.max(0.0) * dt_s;
                                 let max_step_rad = max_rotation_rad_s * dt_s;
