@@ -155,6 +155,16 @@ fn dump(name: &str, a: &Volume, b: &Volume) -> String {
     dir.display().to_string()
 }
 
+/// The largest grey-level difference between two volumes of the same lattice.
+fn max_grey_difference(a: &Volume, b: &Volume) -> u8 {
+    a.voxels
+        .iter()
+        .zip(&b.voxels)
+        .map(|(x, y)| x.abs_diff(*y))
+        .max()
+        .unwrap_or(0)
+}
+
 fn holes(states: &[u32]) -> usize {
     states
         .iter()
@@ -396,13 +406,7 @@ fn hole_filling_past_the_software_loop_cap_is_done_on_the_host() {
     let (cpu, _, _) = run(&frames, &g, &config, BackendChoice::Cpu, None);
     let (gpu, _, _) = run(&frames, &g, &config, BackendChoice::Gpu, None);
     let differing = cpu.voxels.iter().zip(&gpu.voxels).filter(|(a, b)| a != b).count();
-    let max_grey = cpu
-        .voxels
-        .iter()
-        .zip(&gpu.voxels)
-        .map(|(a, b)| a.abs_diff(*b))
-        .max()
-        .unwrap_or(0);
+    let max_grey = max_grey_difference(&cpu, &gpu);
     let filled = cpu.voxels.iter().filter(|v| **v != 0).count();
     println!("software adapter {software}: {filled} non-zero voxels, {differing} differ, max {max_grey}");
     assert!(filled > 10_000, "the elements fill the sparse sweep");
@@ -485,13 +489,7 @@ fn cpu_and_gpu_agree_on_every_kernel() {
             let (cpu, cpu_states, _) = run(&frames, &g, &config, BackendChoice::Cpu, None);
             let (gpu, gpu_states, _) = run(&frames, &g, &config, BackendChoice::Gpu, None);
             let state_diffs = cpu_states.iter().zip(&gpu_states).filter(|(a, b)| a != b).count();
-            let max_grey = cpu
-                .voxels
-                .iter()
-                .zip(&gpu.voxels)
-                .map(|(a, b)| a.abs_diff(*b))
-                .max()
-                .unwrap_or(0);
+            let max_grey = max_grey_difference(&cpu, &gpu);
             let name = format!("{method:?}-{compounding:?}-{fill_name}");
             let where_dumped = if state_diffs != 0 || max_grey > 1 {
                 dump(&name, &cpu, &gpu)
@@ -683,13 +681,7 @@ fn segment_correction_restores_the_true_sweep_without_reuploading_frames() {
                 .zip(&corrected.voxels)
                 .filter(|(a, b)| a != b)
                 .count();
-            let max_diff = truth
-                .voxels
-                .iter()
-                .zip(&corrected.voxels)
-                .map(|(a, b)| a.abs_diff(*b))
-                .max()
-                .unwrap();
+            let max_diff = max_grey_difference(&truth, &corrected);
             println!(
                 "{method:?} on {}: {wrong} voxels wrong before the correction, {differing} after (max {max_diff} grey); frame bytes uploaded {} -> {}",
                 c.backend_info(),

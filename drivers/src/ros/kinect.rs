@@ -133,7 +133,7 @@ impl RosKinect {
                     Ok(message) => handle(&mut s, message, receipt_s, receipt_wall_s),
                     Err(e) => {
                         let e = e.to_string();
-                        match lagged_messages(&e) {
+                        match messages_skipped_by_lag(&e) {
                             Some(n) => {
                                 s.lagged += n;
                                 Ok(())
@@ -314,7 +314,7 @@ impl RosKinect {
 
 /// How many messages a subscriber's full queue dropped, from roslibrust's `SubscriberError::Lagged`
 /// (which roslibrust does not export, so it is recognised by its message), or `None` for any other error.
-fn lagged_messages(error: &str) -> Option<u64> {
+fn messages_skipped_by_lag(error: &str) -> Option<u64> {
     error
         .strip_prefix("you are too slow, ")?
         .strip_suffix(" messages were skipped")?
@@ -403,24 +403,24 @@ impl Drop for RosKinect {
 
 #[cfg(test)]
 mod tests {
-    use super::lagged_messages;
+    use super::messages_skipped_by_lag;
 
     #[test]
     fn a_lagged_subscriber_is_a_count_of_dropped_messages_not_an_error() {
         assert_eq!(
-            lagged_messages("you are too slow, 1 messages were skipped"),
+            messages_skipped_by_lag("you are too slow, 1 messages were skipped"),
             Some(1)
         );
         assert_eq!(
-            lagged_messages("you are too slow, 37 messages were skipped"),
+            messages_skipped_by_lag("you are too slow, 37 messages were skipped"),
             Some(37)
         );
         assert_eq!(
-            lagged_messages("serde_rosmsg Error: unexpected end of input"),
+            messages_skipped_by_lag("serde_rosmsg Error: unexpected end of input"),
             None
         );
         assert_eq!(
-            lagged_messages("you are too slow, many messages were skipped"),
+            messages_skipped_by_lag("you are too slow, many messages were skipped"),
             None
         );
     }

@@ -37,23 +37,27 @@ pub fn sort_scatter(
                 continue;
             }
             let pos = pixel_position(p, x, y);
-            let linear = p.mode[0] == INTERPOLATION_LINEAR;
-            let cell = linear_cell(p, pos);
-            if linear && cell.is_none() {
-                continue;
-            }
+            // Trilinear: the pixel's cell, or nothing to paste when a corner is outside the volume.
+            let cell = if p.mode[0] == INTERPOLATION_LINEAR {
+                let Some(cell) = linear_cell(p, pos) else {
+                    continue;
+                };
+                Some(cell)
+            } else {
+                None
+            };
             for seg in 0..2u32 {
                 if x < row[2 * seg as usize] || x > row[2 * seg as usize + 1] {
                     continue;
                 }
-                if let Some((base, frac)) = cell.filter(|_| linear) {
+                if let Some((base, frac)) = cell {
                     for k in 0..8 {
                         if let Some((i, weight)) = linear_target(p, base, frac, k) {
                             let order = paste_order(p, x, y, seg, k as u32);
                             scatter(key, entries, i, order, value | ((weight as u32) << 8));
                         }
                     }
-                } else if !linear && let Some(i) = nearest_target(p, pos) {
+                } else if let Some(i) = nearest_target(p, pos) {
                     scatter(key, entries, i, paste_order(p, x, y, seg, 0), value);
                 }
             }

@@ -54,6 +54,9 @@ pub fn contributions_per_voxel(window: [u32; 2], pasted_twice: bool) -> u64 {
     u64::from(window[0]) * u64::from(window[1]) * if pasted_twice { 2 } else { 1 }
 }
 
+/// Bricks `fill_holes` tests around a hole at most (its WGSL constant `MAX_BRICKS_CHECKED`).
+const MAX_BRICKS_CHECKED: u64 = 125;
+
 /// The most loop iterations one `fill_holes` invocation (4 voxels) can take with these elements: per
 /// hole the brick test, then every element in turn, each in its worst case (a stick walking its whole
 /// length both ways and ranking all 13 sticks; a kernel visiting its whole cube, `NEAREST_NEIGHBOR`
@@ -71,7 +74,7 @@ pub fn fill_holes_iterations(elements: &[crate::layout::FillElement]) -> u64 {
             }
         })
         .sum::<u64>()
-        + 125;
+        + MAX_BRICKS_CHECKED;
     4 * (per_voxel + 1)
 }
 
@@ -189,6 +192,21 @@ fn uniform_entry(size: u64) -> wgpu::BindGroupLayoutEntry {
 /// probing it (EGL) tries to reach a Wayland display, which prints an error on every headless machine.
 fn compute_backends() -> wgpu::Backends {
     wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY)
+}
+
+/// Bind-group entries for whole buffers, numbered from `first_binding`.
+fn whole_buffer_entries<'a>(
+    buffers: &[&'a wgpu::Buffer],
+    first_binding: u32,
+) -> Vec<wgpu::BindGroupEntry<'a>> {
+    buffers
+        .iter()
+        .zip(first_binding..)
+        .map(|(b, binding)| wgpu::BindGroupEntry {
+            binding,
+            resource: b.as_entire_binding(),
+        })
+        .collect()
 }
 
 /// Which adapters a [`GpuKernels`] may open.
@@ -561,15 +579,7 @@ impl GpuKernels {
                 size: wgpu::BufferSize::new(std::mem::size_of::<FillParams>() as u64),
             }),
         }];
-        entries.extend(
-            buffers
-                .iter()
-                .zip(1u32..)
-                .map(|(b, binding)| wgpu::BindGroupEntry {
-                    binding,
-                    resource: b.as_entire_binding(),
-                }),
-        );
+        entries.extend(whole_buffer_entries(buffers, 1));
         self.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some(label),
             layout,
@@ -635,18 +645,10 @@ impl GpuKernels {
             mapped_at_creation: false,
         });
         let whole = |label, layout, buffers: &[&wgpu::Buffer]| {
-            let entries: Vec<wgpu::BindGroupEntry> = buffers
-                .iter()
-                .zip(0u32..)
-                .map(|(b, binding)| wgpu::BindGroupEntry {
-                    binding,
-                    resource: b.as_entire_binding(),
-                })
-                .collect();
             self.device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some(label),
                 layout,
-                entries: &entries,
+                entries: &whole_buffer_entries(buffers, 0),
             })
         };
         let write_group = whole(
@@ -827,16 +829,17 @@ impl Kernels for GpuKernels {
         let mut report = RunReport::default();
         for chunk in dispatches.chunks(DISPATCHES_PER_SUBMIT) {
             // Which splats take the sorted paste, and buffers for the largest of them.
-            let sorted: Vec<bool> = chunk
-                .iter()
-                .map(|d| match d {
-                    Dispatch::Splat { params, .. } => self.sort_contributions(params).is_some_and(|n| {
-                        self.ensure_sort_capacity(n);
-                        true
-                    }),
-                    _ => false,
-                })
-                .collect();
+            let mut sorted = Vec::with_capacity(chunk.len());
+            for d in chunk {
+                let contributions = match d {
+                    Dispatch::Splat { params, .. } => self.sort_contributions(params),
+                    _ => None,
+                };
+                if let Some(n) = contributions {
+                    self.ensure_sort_capacity(n);
+                }
+                sorted.push(contributions.is_some());
+            }
             let params_buffer = self.params_buffer(chunk.len());
             let stride = self.param_stride as usize;
             let mut bytes = vec![0u8; chunk.len() * stride];
@@ -925,9 +928,11 @@ impl Kernels for GpuKernels {
     }
 
     fn resolve(&mut self, fill: &[FillParams]) -> Result<Vec<u8>, CompoundError> {
-        if let Some(table) = &self.host_fill {
-            let table = table.clone();
+        if self.host_fill.is_some() {
             let states = self.states()?;
+            let Some(table) = &self.host_fill else {
+                return Err(gpu_error("host hole-filling table missing"));
+            };
             let volume = crate::cpu::fill_plus::VolumeStates {
                 dims: self.dims,
                 states: &states,
