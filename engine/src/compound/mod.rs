@@ -82,6 +82,12 @@ pub enum CompoundError {
         /// The binding limit.
         max_binding_bytes: u64,
     },
+    /// The host could not allocate the volume state.
+    #[error("the volume state needs {bytes} bytes of host memory, which could not be allocated")]
+    HostMemory {
+        /// Bytes requested.
+        bytes: u64,
+    },
     /// Kept frames would exceed the frame-memory cap.
     #[error("keeping {needed_bytes} bytes of frames exceeds the frame memory cap of {cap_bytes} bytes")]
     FrameMemory {
@@ -99,7 +105,8 @@ pub struct CompounderOptions {
     pub backend: BackendChoice,
     /// Largest storage binding to use (the device limit when `None`; tests lower it to exercise slabs).
     pub max_binding_bytes: Option<u64>,
-    /// Cap on the memory of the volume state (4 bytes per voxel, plus 4 of scratch).
+    /// Cap on the memory of the volume state, counted at 8 bytes per voxel (4 of state, plus 4 of
+    /// scratch, which the GPU always holds and the CPU backend only where a path needs it).
     pub max_volume_bytes: u128,
     /// Cap on the memory of kept frames.
     pub max_frame_bytes: u64,

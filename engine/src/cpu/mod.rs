@@ -23,12 +23,27 @@ use std::sync::atomic::{AtomicU32, Ordering};
 
 use rayon::prelude::*;
 
-use crate::backend::{BackendInfo, BackendKind, Dispatch, FrameSlot, Kernels, RunReport, pack_pixels};
+use crate::backend::{BackendInfo, BackendKind, Dispatch, FrameSlot, Kernels, RunReport, pack_pixels_into};
 use crate::compound::CompoundError;
 use crate::compound::fill::FillTable;
 use crate::compound::mask::RowSegments;
 use crate::image::GrayImage;
 use crate::layout::{FillElement, FillParams, NO_LEADER, SplatParams, VnnParams};
+
+/// `n` zeroed voxel states (`NO_LEADER` is 0 too), committed: every page is written once here, in
+/// parallel, so that the memory a volume needs is taken when it is allocated (a run cannot fail midway
+/// for lack of memory when its frames reach new regions), and frame insertion does not pay the page
+/// faults.
+fn zeroed_states(n: usize) -> Result<Vec<AtomicU32>, CompoundError> {
+    let states: Vec<AtomicU32> = bytemuck::allocation::try_zeroed_vec(n)
+        .map_err(|()| CompoundError::HostMemory { bytes: n as u64 * 4 })?;
+    // One store per 4 KiB page is enough to commit it.
+    states
+        .par_iter()
+        .step_by(1024)
+        .for_each(|s| s.store(0, Ordering::Relaxed));
+    Ok(states)
+}
 
 /// Volume state and kept frames in host memory.
 pub struct CpuKernels {
@@ -76,6 +91,20 @@ impl CpuKernels {
             paste: paste::PasteScratch::default(),
             sums: false,
         }
+    }
+
+    /// The per-voxel scratch (the order-free mode's weighted sums, the nearest-voxel gather's and the
+    /// leader gather's working state), allocated on first use: the PLUS-mode paste does not need it,
+    /// and it would double the volume's memory.
+    fn ensure_scratch(&mut self) -> Result<(), CompoundError> {
+        if self.scratch.len() != self.slabs.len() {
+            self.scratch = self
+                .slabs
+                .iter()
+                .map(|&s| zeroed_states(self.slab_voxels(s)))
+                .collect::<Result<_, _>>()?;
+        }
+        Ok(())
     }
 
     fn slab_voxels(&self, slab: [u32; 2]) -> usize {
@@ -139,16 +168,12 @@ impl Kernels for CpuKernels {
         self.slabs = slabs.to_vec();
         self.state = slabs
             .iter()
-            .map(|&s| (0..self.slab_voxels(s)).map(|_| AtomicU32::new(0)).collect())
-            .collect();
-        self.scratch = slabs
-            .iter()
-            .map(|&s| {
-                (0..self.slab_voxels(s))
-                    .map(|_| AtomicU32::new(NO_LEADER))
-                    .collect()
-            })
-            .collect();
+            .map(|&s| zeroed_states(self.slab_voxels(s)))
+            .collect::<Result<_, _>>()?;
+        self.scratch.clear();
+        if sums {
+            self.ensure_scratch()?;
+        }
         self.elements.clone_from(&fill.elements);
         self.weights.clone_from(&fill.weights);
         self.fill_reach = fill.reach;
@@ -160,7 +185,9 @@ impl Kernels for CpuKernels {
             needed_bytes: self.pool.len() as u64 * 4,
             cap_bytes: u64::from(u32::MAX) * 4,
         })?;
-        self.pool.extend(pack_pixels(image.pixels()));
+        let start = self.pool.len();
+        self.pool.resize(start + image.pixels().len().div_ceil(4), 0);
+        pack_pixels_into(image.pixels(), &mut self.pool[start..]);
         Ok(FrameSlot { pool: 0, word_offset })
     }
 
@@ -188,6 +215,10 @@ impl Kernels for CpuKernels {
     }
 
     fn run(&mut self, dispatches: &[Dispatch]) -> Result<RunReport, CompoundError> {
+        let splat_needs_scratch = cfg!(target_endian = "big");
+        if splat_needs_scratch || dispatches.iter().any(|d| !matches!(d, Dispatch::Splat { .. })) {
+            self.ensure_scratch()?;
+        }
         let mut bytes = 0u64;
         for d in dispatches {
             match d {

@@ -3,84 +3,113 @@
 //!
 //! PLUS pastes a frame's pixels one after the other (rows, then each row's two segments, then columns),
 //! and MEAN's per-step integer rounding makes a voxel's value depend on the order of its contributions.
-//! A frame is pasted here in two parallel phases that keep that order for every voxel:
+//! Here a frame's voxels are shared out instead of its pixels, so that every voxel has one owner that
+//! applies its contributions in that order:
 //!
 //! ```text
-//!  map:    chunks of rows in parallel; along a row the fixed-point position steps by the per-column
-//!          change (PLUS's FULL optimisation, the same integers as pixel_position); each contribution
-//!          (voxel, pixel, weight; for nearest a run of the row's pixels on one voxel) is appended to
-//!          the bucket owning its voxel
-//!            chunk 0: [bucket 0: c c c] [bucket 1: c c] ...      chunk 1: [bucket 0: c] [bucket 1: c c c] ...
-//!  apply:  buckets in parallel; a bucket applies its contributions chunk 0 first, then chunk 1, ...
+//!  the frame's extent along its longest volume axis, cut into parts:  | part 0 | part 1 | part 2 | ...
+//!  each part (in parallel): for every row, segment by segment, the columns whose voxel lies in the part
+//!          (a position is linear along a row, so they are one interval, found by two divisions), pasted
+//!          straight into the volume, stepping the fixed-point position by the per-column change
+//!          (PLUS's FULL optimisation, the same integers as pixel_position)
 //! ```
 //!
-//! A voxel belongs to exactly one bucket (a fixed function of its index), so one thread applies all of
-//! its contributions, in paste order: the state equals `compound_splat::compound_sequential`'s (PLUS's
-//! single-threaded paster) at any thread count. The work is O(contributions); the GPU's leader gather
-//! costs O(contributions x window).
+//! Trilinear pixels on a part's border reach voxels of both parts; each part applies only its own
+//! corners. The state equals `compound_splat::compound_sequential`'s (PLUS's single-threaded paster)
+//! at any thread count and for any cut, without intermediate records: the work is O(contributions)
+//! plus two divisions per row and part. The GPU's sorted paste gets the same order by sorting.
 
 use std::sync::atomic::{AtomicU32, Ordering};
 
 use rayon::prelude::*;
 
 use super::splat_common::{
-    COMPOUNDING_MEAN, INTERPOLATION_LINEAR, apply_linear, apply_nearest, corner_used, corner_voxel,
-    corner_weights, row_segments, slab_index,
+    COMPOUNDING_MEAN, INTERPOLATION_LINEAR, apply_linear, apply_nearest, column_range, corner_used,
+    corner_voxel, corner_weights, row_segments,
 };
 use crate::compound::mask::RowSegments;
 use crate::layout::{FIXED_ONE, SplatParams, pack_state, state_acc, state_value};
 
-/// Buckets a frame's contributions are split into (voxel owners). Fixed, so the split does not depend on
-/// the thread count; more buckets than threads balance the apply phase.
-const BUCKETS: usize = 64;
-/// Consecutive voxel indices kept in one bucket (a run of 64 states = 256 bytes, four cache lines).
-const RUN_SHIFT: u32 = 6;
+/// Parts per thread: more parts than threads let rayon balance frames whose pixels crowd into a few
+/// voxel layers of the cut axis.
+const PARTS_PER_THREAD: usize = 8;
+/// The thinnest part, in voxel layers: thinner parts would recompute too many trilinear border pixels.
+const MIN_PART_LAYERS: i32 = 4;
 
-/// The reusable per-chunk buckets of the map phase (kept between frames to avoid reallocating).
+/// Reusable per-part room for one row's nearest voxels (kept between frames to avoid reallocating).
 #[derive(Debug, Default)]
 pub struct PasteScratch {
-    chunks: Vec<ChunkScratch>,
+    voxels: Vec<Vec<u32>>,
 }
 
-/// The map phase's per-chunk state: its buckets, and room for one row's nearest voxels.
-#[derive(Debug, Default)]
-struct ChunkScratch {
-    buckets: Vec<Vec<Run>>,
-    voxels: Vec<u32>,
-}
-
-/// A contribution of the map phase, applied by the owner of voxel `index`.
-///
-/// - Nearest: `count` consecutive pixels of one row, from pixel `pixel` of the frame (row-major), on
-///   voxel `index` (a row crosses a voxel in one run, several pixels long where pixels are finer than
-///   voxels).
-/// - Trilinear: pixel `pixel`'s two corners along x of one (y, z) edge of its cell, `weights[0]` on voxel
-///   `index` and `weights[1]` on `index + 1` (fixed point; 0: that corner takes no part). The two are
-///   distinct voxels, so their order does not matter; one record instead of two halves the map's writes.
+/// The voxels one part owns: a box in volume coordinates, `lo` inclusive, `hi` exclusive, inside the
+/// volume and the slab, of which only the cut axis differs between parts.
 #[derive(Debug, Clone, Copy)]
-struct Run {
-    index: u32,
-    pixel: u32,
-    count_or_weights: [u16; 2],
+struct Part {
+    lo: [i32; 3],
+    hi: [i32; 3],
+    axis: usize,
 }
 
-#[inline]
-fn bucket_of(index: usize) -> usize {
-    (index >> RUN_SHIFT) % BUCKETS
+/// The parts of a frame: its voxel range along the volume axis where it spans most layers (positions
+/// are affine in the pixel, so the image corners bound it), cut into equal parts. `None` when the frame
+/// misses the slab.
+fn parts_of(p: &SplatParams, threads: usize) -> Option<(usize, Vec<Part>)> {
+    let (w, h) = (p.image[0] as i32, p.image[1] as i32);
+    let lo = [0, 0, p.slab[0] as i32];
+    let hi = [p.dims[0] as i32, p.dims[1] as i32, p.slab[1] as i32];
+    let corner = |x: i32, y: i32, a: usize| {
+        p.volume_from_image_t[a] + y * p.volume_from_image_y[a] + x * p.volume_from_image_x[a]
+    };
+    let mut best: Option<(usize, i32, i32)> = None;
+    for a in 0..3 {
+        let at = [
+            corner(0, 0, a),
+            corner(w - 1, 0, a),
+            corner(0, h - 1, a),
+            corner(w - 1, h - 1, a),
+        ];
+        // Nearest voxels and trilinear corners both lie within one voxel of floor(position).
+        let first = ((at.iter().min()? >> 14) - 1).max(lo[a]);
+        let last = ((at.iter().max()? >> 14) + 1).min(hi[a] - 1);
+        if first > last {
+            return None;
+        }
+        if best.is_none_or(|(_, f, l)| last - first > l - f) {
+            best = Some((a, first, last));
+        }
+    }
+    let (axis, first, last) = best?;
+    let layers = last - first + 1;
+    let count = (threads * PARTS_PER_THREAD).min((layers / MIN_PART_LAYERS).max(1) as usize) as i32;
+    let parts = (0..count)
+        .map(|k| {
+            let (mut part_lo, mut part_hi) = (lo, hi);
+            part_lo[axis] = first + layers * k / count;
+            part_hi[axis] = first + layers * (k + 1) / count;
+            Part {
+                lo: part_lo,
+                hi: part_hi,
+                axis,
+            }
+        })
+        .collect();
+    Some((axis, parts))
 }
 
-/// Appends the contributions of row `y` to `buckets`, in paste order. `voxels` is scratch space.
-fn map_row(
+/// Pastes row `y`'s pixels that reach `part`'s voxels, in paste order. `voxels` is scratch space.
+#[allow(clippy::too_many_arguments)]
+fn paste_row(
     p: &SplatParams,
     pixels: &[u8],
     rows: &[RowSegments],
     y: i32,
-    buckets: &mut [Vec<Run>],
+    part: &Part,
+    state: &[AtomicU32],
     voxels: &mut Vec<u32>,
 ) {
     let w = p.image[0] as i32;
     let row = row_segments(p, rows, y);
-    let dims = [p.dims[0] as i32, p.dims[1] as i32, p.dims[2] as i32];
     let linear = p.mode[0] == INTERPOLATION_LINEAR;
     let frame_start = p.image[2] as usize * 4;
     // pixel_position(x, y) = t + y * dy + x * dx in wrapping i32 arithmetic; stepping by dx gives the same
@@ -93,9 +122,22 @@ fn map_row(
         p.volume_from_image_x[1],
         p.volume_from_image_x[2],
     ];
+    let a = part.axis;
+    // The positions on the cut axis whose pixels reach the part: rounding into it (nearest), or a cell
+    // with a corner in it (trilinear: floor in [lo - 1, hi - 1]).
+    let (reach_lo, reach_hi) = if linear {
+        ((part.lo[a] - 1) * FIXED_ONE, part.hi[a] * FIXED_ONE - 1)
+    } else {
+        (
+            part.lo[a] * FIXED_ONE - FIXED_ONE / 2,
+            part.hi[a] * FIXED_ONE - FIXED_ONE / 2 - 1,
+        )
+    };
+    let [reach_first, reach_last] = column_range(at_row[a], step[a], reach_lo, reach_hi);
     let row_start = y as usize * p.image[0] as usize;
     for seg in 0..2 {
-        let (xs, xe) = (row[2 * seg].max(0), row[2 * seg + 1].min(w - 1));
+        let xs = row[2 * seg].max(0).max(reach_first);
+        let xe = row[2 * seg + 1].min(w - 1).min(reach_last);
         if xs > xe {
             continue;
         }
@@ -104,8 +146,9 @@ fn map_row(
             let mut pos = start;
             for x in xs..=xe {
                 let pixel = row_start + x as usize;
-                if u32::from(pixels[frame_start + pixel]) >= p.mode[2] {
-                    push_linear(p, dims, pos, pixel as u32, buckets);
+                let value = u32::from(pixels[frame_start + pixel]);
+                if value >= p.mode[2] {
+                    paste_linear(p, pos, value, part, state);
                 }
                 for (coordinate, delta) in pos.iter_mut().zip(step) {
                     *coordinate = coordinate.wrapping_add(delta);
@@ -113,39 +156,32 @@ fn map_row(
             }
             continue;
         }
-        nearest_voxels(p, start, step, (xe - xs + 1) as usize, voxels);
-        // Nearest: a run is the row's consecutive pixels on one voxel. Rejected pixels stay inside a
-        // run (the apply phase skips them), so that runs are only broken by a change of voxel.
-        let mut t = 0;
-        while t < voxels.len() {
-            let index = voxels[t];
-            let first = t;
-            t += 1;
-            while t < voxels.len() && voxels[t] == index && t - first < usize::from(u16::MAX) {
-                t += 1;
-            }
-            if index != OUTSIDE {
-                buckets[bucket_of(index as usize)].push(Run {
-                    index,
-                    pixel: (row_start + xs as usize + first) as u32,
-                    count_or_weights: [(t - first) as u16, 0],
-                });
-            }
-        }
+        nearest_voxels(p, part, start, step, (xe - xs + 1) as usize, voxels);
+        let first_pixel = frame_start + row_start + xs as usize;
+        paste_nearest_runs(p, &pixels[first_pixel..first_pixel + voxels.len()], voxels, state);
     }
 }
 
-/// Marks a pixel whose nearest voxel is outside this slab.
+/// Marks a pixel whose nearest voxel the part does not own.
 const OUTSIDE: u32 = u32::MAX;
 
 /// The slab index of the nearest voxel of `n` consecutive pixels from fixed-point position `start`,
-/// `step` apart ([`OUTSIDE`] where outside the slab): one pass without branches, which the compiler
-/// vectorises.
-fn nearest_voxels(p: &SplatParams, start: [i32; 3], step: [i32; 3], n: usize, voxels: &mut Vec<u32>) {
+/// `step` apart ([`OUTSIDE`] where the part does not own it): one pass without branches, which the
+/// compiler vectorises.
+fn nearest_voxels(
+    p: &SplatParams,
+    part: &Part,
+    start: [i32; 3],
+    step: [i32; 3],
+    n: usize,
+    voxels: &mut Vec<u32>,
+) {
     voxels.clear();
     voxels.resize(n, 0);
-    let [nx, ny, _] = [p.dims[0], p.dims[1], p.dims[2]];
-    let (z0, z1) = (p.slab[0], p.slab[1]);
+    let [nx, ny] = [p.dims[0], p.dims[1]];
+    let lo = part.lo.map(|c| c as u32);
+    let size: [u32; 3] = std::array::from_fn(|a| (part.hi[a] - part.lo[a]) as u32);
+    let z0 = p.slab[0];
     for (t, out) in voxels.iter_mut().enumerate() {
         let t = t as i32;
         let v: [u32; 3] = std::array::from_fn(|a| {
@@ -154,8 +190,8 @@ fn nearest_voxels(p: &SplatParams, start: [i32; 3], step: [i32; 3], n: usize, vo
                 .wrapping_add(FIXED_ONE / 2)
                 >> 14) as u32
         });
-        // A negative coordinate wraps to a large u32, so one comparison per axis checks both ends.
-        let inside = v[0] < nx && v[1] < ny && v[2] >= z0 && v[2] < z1;
+        // Below lo wraps to a large u32, so one comparison per axis checks both ends.
+        let inside = (0..3).all(|a| v[a].wrapping_sub(lo[a]) < size[a]);
         let index = ((v[2].wrapping_sub(z0)).wrapping_mul(ny).wrapping_add(v[1]))
             .wrapping_mul(nx)
             .wrapping_add(v[0]);
@@ -163,48 +199,109 @@ fn nearest_voxels(p: &SplatParams, start: [i32; 3], step: [i32; 3], n: usize, vo
     }
 }
 
+/// Applies consecutive pixels to their nearest voxels: a row crosses a voxel in one run, several pixels
+/// long where pixels are finer than voxels, so a voxel's state is loaded and stored once per run.
+fn paste_nearest_runs(p: &SplatParams, values: &[u8], voxels: &[u32], state: &[AtomicU32]) {
+    let reject_below = p.mode[2];
+    let mean = p.mode[1] == COMPOUNDING_MEAN;
+    let mut t = 0;
+    while t < voxels.len() {
+        let index = voxels[t];
+        let first = t;
+        t += 1;
+        while t < voxels.len() && voxels[t] == index {
+            t += 1;
+        }
+        if index == OUTSIDE {
+            continue;
+        }
+        let cell = &state[index as usize];
+        let s = cell.load(Ordering::Relaxed);
+        let (mut out, mut acc) = (state_value(s), state_acc(s));
+        let run = &values[first..t];
+        // MEAN's usual case: nothing rejected and the count stays below PLUS's overflow path for the
+        // whole run, so the checks of `mean_nearest` are made once per run.
+        let steps = run.len() as u32 - 1;
+        if mean && reject_below == 0 && acc.is_multiple_of(256) && acc + 256 * steps <= 65279 {
+            let mut k = u64::from(acc / 256);
+            let mut running = u64::from(out);
+            for &value in run {
+                let r = RECIPROCAL[k as usize + 1];
+                running = (u64::from(value) * r + running * (k * r)) >> 32;
+                k += 1;
+            }
+            cell.store(pack_state(running as u32, k as u32 * 256), Ordering::Relaxed);
+            continue;
+        }
+        for &value in run {
+            let value = u32::from(value);
+            if value < reject_below {
+                continue;
+            }
+            if mean {
+                mean_nearest(p, &mut out, &mut acc, value);
+            } else {
+                apply_nearest(p, &mut out, &mut acc, value);
+            }
+        }
+        cell.store(pack_state(out, acc), Ordering::Relaxed);
+    }
+}
+
+/// Applies one pixel's trilinear corners that `part` owns. The pixel takes part only if its whole cell
+/// is inside the volume (PLUS's bounds test), which is decided on the volume, not on the part.
 #[inline]
-fn push_linear(p: &SplatParams, dims: [i32; 3], pos: [i32; 3], pixel: u32, buckets: &mut [Vec<Run>]) {
+fn paste_linear(p: &SplatParams, pos: [i32; 3], value: u32, part: &Part, state: &[AtomicU32]) {
     let base = [pos[0] >> 14, pos[1] >> 14, pos[2] >> 14];
     let frac = [
         pos[0] & (FIXED_ONE - 1),
         pos[1] & (FIXED_ONE - 1),
         pos[2] & (FIXED_ONE - 1),
     ];
-    if !(0..3).all(|a| base[a] >= 0 && base[a] + i32::from(frac[a] != 0) < dims[a]) {
+    if !(0..3).all(|a| base[a] >= 0 && base[a] + i32::from(frac[a] != 0) < p.dims[a] as i32) {
         return;
     }
     let weights = corner_weights(frac);
-    let used = |w: i32| if corner_used(p, w) { w as u16 } else { 0 };
-    // Corner j has x side bit 2: j and j + 4 are the two x corners of one (y, z) edge.
-    for j in (0..4).rev() {
-        let (w0, w1) = (used(weights[j]), used(weights[j + 4]));
-        if w0 == 0 && w1 == 0 {
+    // Which corners take part, as a bit mask over PLUS's corner order: the used weights (about half
+    // of them for MAXIMUM and LATEST, which skip those below 1/8), of the corners the part owns (on
+    // the cut axis the cell's lower or upper side). Visiting the set bits costs one unpredictable
+    // branch per pixel instead of one per corner.
+    let mut take = 0u32;
+    for (j, &w) in weights.iter().enumerate() {
+        take |= u32::from(corner_used(p, w)) << j;
+    }
+    let a = part.axis;
+    let upper_side = UPPER_SIDE[a];
+    if base[a] < part.lo[a] || base[a] >= part.hi[a] {
+        take &= upper_side;
+    }
+    if base[a] + 1 < part.lo[a] || base[a] + 1 >= part.hi[a] {
+        take &= !upper_side;
+    }
+    if base[2] + 1 < p.slab[0] as i32 || base[2] >= p.slab[1] as i32 {
+        return;
+    }
+    let (nx, ny) = (p.dims[0] as i32, p.dims[1] as i32);
+    let z0 = p.slab[0] as i32;
+    while take != 0 {
+        let j = take.trailing_zeros() as usize;
+        take &= take - 1;
+        let v = corner_voxel(base, j);
+        // The slab's z range: a cell can straddle the slab's lower or upper plane.
+        if v[2] < z0 || v[2] >= p.slab[1] as i32 {
             continue;
         }
-        let Some(i) = slab_index(p, corner_voxel(base, j)) else {
-            continue;
-        };
-        let (b0, b1) = (bucket_of(i), bucket_of(i + 1));
-        if b0 == b1 {
-            buckets[b0].push(Run {
-                index: i as u32,
-                pixel,
-                count_or_weights: [w0, w1],
-            });
-        } else {
-            for (b, index, w) in [(b0, i, w0), (b1, i + 1, w1)] {
-                if w != 0 {
-                    buckets[b].push(Run {
-                        index: index as u32,
-                        pixel,
-                        count_or_weights: [w, 0],
-                    });
-                }
-            }
-        }
+        let i = (((v[2] - z0) * ny + v[1]) * nx + v[0]) as usize;
+        let s = state[i].load(Ordering::Relaxed);
+        let (mut out, mut acc) = (state_value(s), state_acc(s));
+        apply_linear(p, &mut out, &mut acc, value, weights[j] as u32);
+        state[i].store(pack_state(out, acc), Ordering::Relaxed);
     }
 }
+
+/// The corners on the upper side of each axis, as bit masks over PLUS's corner order (bit 2 of a
+/// corner's number is its x side, bit 1 its y side, bit 0 its z side).
+const UPPER_SIDE: [u32; 3] = [0b1111_0000, 0b1100_1100, 0b1010_1010];
 
 /// `ceil(2^32 / d)` for d in 0..=256 (entry 0 unused): `floor(n / d) = (n * RECIPROCAL[d]) >> 32` for
 /// every n < 2^16, since the product's error, below n / 2^32, stays under 1 / d.
@@ -220,12 +317,16 @@ static RECIPROCAL: [u64; 257] = {
 
 /// [`apply_nearest`] for MEAN without a division: nearest-neighbour contributions weigh 256 each, so a
 /// voxel's accumulation is 256 k, and PLUS's `(256 value + out * 256 k) / (256 (k + 1))` is
-/// `(value + out k) / (k + 1)`, a quotient below 2^16 by a divisor of at most 256.
+/// `(value + out k) / (k + 1)`, a quotient below 2^16 by a divisor of at most 256. Written as
+/// `(value R + out (k R)) >> 32` with `R = RECIPROCAL[k + 1]` (exact in u64: both terms stay below
+/// 2^48), the products that do not involve `out` are off the chain of one voxel's consecutive steps,
+/// which is then one multiply, one add and one shift.
 #[inline]
 fn mean_nearest(p: &SplatParams, out: &mut u32, acc: &mut u32, value: u32) {
     if *acc <= 65279 && acc.is_multiple_of(256) {
         let k = *acc / 256;
-        *out = ((u64::from(value + *out * k) * RECIPROCAL[k as usize + 1]) >> 32) as u32;
+        let r = RECIPROCAL[k as usize + 1];
+        *out = ((u64::from(value) * r + u64::from(*out) * (u64::from(k) * r)) >> 32) as u32;
         *acc += 256;
     } else {
         apply_nearest(p, out, acc, value);
@@ -240,70 +341,23 @@ pub fn paste_frame(
     state: &[AtomicU32],
     scratch: &mut PasteScratch,
 ) {
-    let h = p.image[1] as usize;
+    let h = p.image[1] as i32;
     if h == 0 || p.image[0] == 0 {
         return;
     }
-    let chunk_rows = h.div_ceil(4 * rayon::current_num_threads()).max(8);
-    let chunk_count = h.div_ceil(chunk_rows);
-    scratch.chunks.resize_with(chunk_count, || ChunkScratch {
-        buckets: vec![Vec::new(); BUCKETS],
-        voxels: Vec::new(),
-    });
-    let chunks = &mut scratch.chunks[..chunk_count];
-    chunks.par_iter_mut().enumerate().for_each(|(c, chunk)| {
-        for b in &mut chunk.buckets {
-            b.clear();
-        }
-        let y_end = ((c + 1) * chunk_rows).min(h);
-        for y in c * chunk_rows..y_end {
-            map_row(p, pixels, rows, y as i32, &mut chunk.buckets, &mut chunk.voxels);
-        }
-    });
-    let chunks = &*chunks;
-    let linear = p.mode[0] == INTERPOLATION_LINEAR;
-    let reject_below = p.mode[2];
-    let mean = p.mode[1] == COMPOUNDING_MEAN;
-    let frame_start = p.image[2] as usize * 4;
-    (0..BUCKETS).into_par_iter().for_each(|b| {
-        for chunk in chunks {
-            for run in &chunk.buckets[b] {
-                let i = run.index as usize;
-                let first = frame_start + run.pixel as usize;
-                if linear {
-                    let value = u32::from(pixels[first]);
-                    for (voxel, weight) in [i, i + 1].into_iter().zip(run.count_or_weights) {
-                        if weight != 0 {
-                            let s = state[voxel].load(Ordering::Relaxed);
-                            let (mut out, mut acc) = (state_value(s), state_acc(s));
-                            apply_linear(p, &mut out, &mut acc, value, u32::from(weight));
-                            state[voxel].store(pack_state(out, acc), Ordering::Relaxed);
-                        }
-                    }
-                    continue;
-                }
-                let s = state[i].load(Ordering::Relaxed);
-                let (mut out, mut acc) = (state_value(s), state_acc(s));
-                let run_pixels = &pixels[first..first + usize::from(run.count_or_weights[0])];
-                if mean {
-                    for &value in run_pixels {
-                        let value = u32::from(value);
-                        if value >= reject_below {
-                            mean_nearest(p, &mut out, &mut acc, value);
-                        }
-                    }
-                } else {
-                    for &value in run_pixels {
-                        let value = u32::from(value);
-                        if value >= reject_below {
-                            apply_nearest(p, &mut out, &mut acc, value);
-                        }
-                    }
-                }
-                state[i].store(pack_state(out, acc), Ordering::Relaxed);
+    let Some((_, parts)) = parts_of(p, rayon::current_num_threads()) else {
+        return;
+    };
+    scratch.voxels.resize_with(parts.len(), Vec::new);
+    parts
+        .par_iter()
+        .zip(&mut scratch.voxels[..])
+        .with_max_len(1)
+        .for_each(|(part, voxels)| {
+            for y in 0..h {
+                paste_row(p, pixels, rows, y, part, state, voxels);
             }
-        }
-    });
+        });
 }
 
 #[cfg(test)]
