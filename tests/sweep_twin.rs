@@ -97,7 +97,7 @@ fn assert_completed_sweep(report: &SweepReport, sweep: &TwinSweep, segments: u32
     let measured = marus::report::metrics::measure_vessel(
         &marus::report::metrics::Imaged {
             volume: &offline.volume,
-            coverage: Some(&offline.accumulation),
+            coverage: offline.accumulation.as_deref(),
         },
         &vessels[0].centerline_mm,
         vessels[0].radius_mm,

@@ -16,7 +16,15 @@ Conventions: a transform is named for what it does to a point (``reference_from_
 indexed ``[z, y, x]`` as in SimpleITK; lengths are millimetres, angles degrees at this boundary.
 """
 
-from ._marus import (
+import os as _os
+
+# Mesa's Vulkan device-selection layer (loaded with lavapipe) tries to reach a Wayland display and
+# prints "XDG_RUNTIME_DIR is invalid" on every headless machine, once per GPU instance; marus picks its
+# adapter itself, so the layer is turned off unless the user set it up (as the marus CLI does).
+if "XDG_RUNTIME_DIR" not in _os.environ and "NODEVICE_SELECT" not in _os.environ:
+    _os.environ["NODEVICE_SELECT"] = "1"
+
+from ._marus import (  # noqa: E402 (the environment must be set before the extension loads)
     Calibration,
     Comparison,
     CompoundError,

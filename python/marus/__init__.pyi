@@ -324,7 +324,8 @@ def read_volume(path: _Path, *, as_float: bool = False) -> Volume:
 def read_sequence(
     path: _Path, *, config: Optional[_Path] = None, image_to_reference: str = "ImageToReference"
 ) -> Sweep:
-    """Reads a PLUS sequence; reference_from_image resolved through the frame's transforms and config."""
+    """Reads a PLUS sequence; reference_from_image resolved through the frame's transforms and config
+    (NaN, frames invalid and a warning when it cannot be resolved without a config)."""
 
 def compound(
     frames: npt.NDArray[np.uint8],

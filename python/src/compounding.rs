@@ -28,10 +28,12 @@
 
 use std::sync::{Mutex, MutexGuard};
 
+use marus_engine::backend::BackendInfo;
 use marus_engine::compound::{
-    Accumulation, BackendChoice, CompoundConfig, Compounder as EngineCompounder, CompounderOptions,
-    Compounding, DEFAULT_ACCUMULATION, DEFAULT_HOLE_FILLING, FanMask, GeometrySpec, HoleFillingElement,
-    Method, PixelMask, ReconstructionOverrides, plus_auto_geometry, plus_reconstruction,
+    Accumulation, BackendChoice, CompoundConfig, CompoundError, CompoundJob, CompoundResult, CompoundStats,
+    Compounder as EngineCompounder, CompounderOptions, Compounding, DEFAULT_ACCUMULATION,
+    DEFAULT_HOLE_FILLING, FanMask, FramePlacement, FrameSource, GeometrySpec, HoleFillingElement, Method,
+    PixelMask, ReconstructionOverrides, compound_job, plus_reconstruction,
 };
 use marus_engine::io::{ReadLimits, frames_from_sequence, read_plus_config, read_sequence};
 use marus_engine::{GrayImage, TrackedFrame, VolumeGeometry};
@@ -400,15 +402,41 @@ fn parse_corrections(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Vec<(u32, Isome
     Ok(out)
 }
 
+/// The stats dict of a live compounder.
+fn compounder_stats<'py>(py: Python<'py>, compounder: &EngineCompounder) -> PyResult<Bound<'py, PyDict>> {
+    stats_dict(
+        py,
+        compounder.stats(),
+        compounder.config(),
+        compounder.backend_info(),
+        0,
+    )
+}
+
+/// The stats dict of a finished job.
+fn stats_of<'py>(
+    py: Python<'py>,
+    result: &CompoundResult,
+    config: &CompoundConfig,
+) -> PyResult<Bound<'py, PyDict>> {
+    stats_dict(
+        py,
+        &result.stats,
+        config,
+        &result.backend,
+        result.frames_skipped_by_interval,
+    )
+}
+
 fn stats_dict<'py>(
     py: Python<'py>,
-    compounder: &EngineCompounder,
+    stats: &CompoundStats,
+    config: &CompoundConfig,
+    backend: &BackendInfo,
     skipped_by_interval: u64,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let stats = compounder.stats();
-    let config = compounder.config();
     let d = PyDict::new(py);
-    d.set_item("backend", compounder.backend_info().to_string())?;
+    d.set_item("backend", backend.to_string())?;
     d.set_item("frames_accepted", stats.frames_accepted)?;
     d.set_item("frames_skipped", stats.frames_skipped)?;
     d.set_item("frames_outside", stats.frames_outside)?;
@@ -493,55 +521,86 @@ pub fn compound(
     let corrections = parse_corrections(corrections)?;
     let extent = parse_extent(extent, spacing)?;
     let pixel_slice = arrays::values(&pixels);
-    let (width, height) = (w as u32, h as u32);
+    let (Ok(width), Ok(height)) = (u32::try_from(w), u32::try_from(h)) else {
+        return Err(bad_argument(
+            "frames",
+            "a uint8 array of shape (N, H, W) whose H and W fit 32 bits",
+            frames,
+        ));
+    };
 
-    let (volume, compounder) = py
-        .detach(|| -> Result<_, Error> {
-            let geometry = match extent {
-                Extent::Fixed(g) => g,
-                Extent::Auto(spacing_mm) => {
-                    // The extent needs only sizes and poses: every frame shares one blank image here.
-                    let blank =
-                        GrayImage::filled(width, height, 0).map_err(|e| Error::Config(e.to_string()))?;
-                    let placed: Vec<TrackedFrame> = (0..n)
-                        .map(|i| TrackedFrame {
-                            image: blank.clone(),
-                            reference_from_image: poses[i],
-                            timestamp_s: 0.0,
-                            valid: valid[i],
-                            segment: segments[i],
-                        })
-                        .collect();
-                    plus_auto_geometry(&placed, spacing_mm, config.mask.effective_clip(), false)?
-                }
-            };
-            let options = CompounderOptions {
-                backend,
-                ..CompounderOptions::default()
-            };
-            let mut compounder = EngineCompounder::new(geometry, config, options)?;
-            for (segment, correction) in &corrections {
-                compounder.set_segment_correction(*segment, *correction);
-            }
-            let frame_len = w * h;
-            for i in 0..n {
-                let image = GrayImage::new(width, height, &pixel_slice[i * frame_len..(i + 1) * frame_len])
-                    .map_err(|e| Error::Config(e.to_string()))?;
-                compounder.add_frame(&TrackedFrame {
-                    image,
-                    reference_from_image: poses[i],
-                    timestamp_s: 0.0,
-                    valid: valid[i],
-                    segment: segments[i],
-                })?;
-            }
-            let volume = compounder.snapshot()?;
-            Ok((volume, compounder))
-        })
-        .map_err(PyErr::from)?;
+    let geometry = match extent {
+        Extent::Fixed(g) => GeometrySpec::Explicit(g),
+        Extent::Auto(spacing_mm) => GeometrySpec::Auto {
+            spacing_mm,
+            recompute_spacing_z: false,
+        },
+    };
+    let options = CompounderOptions {
+        backend,
+        ..CompounderOptions::default()
+    };
+    let source = NumpyFrames {
+        pixels: pixel_slice,
+        width,
+        height,
+        poses: &poses,
+        valid: &valid,
+        segments: &segments,
+    };
+    let job = CompoundJob {
+        config: &config,
+        geometry: &geometry,
+        options: &options,
+        corrections: &corrections,
+        accumulation: false,
+    };
+    let result = py
+        .detach(|| compound_job(&source, &job, |_, _| {}))
+        .map_err(py_err)?;
     drop(pixels);
-    let metadata = stats_dict(py, &compounder, 0)?;
-    Volume::from_engine(py, volume, metadata)
+    let metadata = stats_of(py, &result, &config)?;
+    Volume::from_engine(py, result.volume, metadata)
+}
+
+/// The frames of one uint8[N, H, W] array with their poses, built one at a time as the job asks for
+/// them (the array is borrowed, not copied as a whole).
+struct NumpyFrames<'a> {
+    pixels: &'a [u8],
+    width: u32,
+    height: u32,
+    poses: &'a [Matrix4<f64>],
+    valid: &'a [bool],
+    segments: &'a [u32],
+}
+
+impl FrameSource for NumpyFrames<'_> {
+    fn len(&self) -> usize {
+        self.poses.len()
+    }
+
+    fn placement(&self, index: usize) -> FramePlacement {
+        FramePlacement {
+            width: self.width,
+            height: self.height,
+            reference_from_image: self.poses[index],
+            valid: self.valid[index],
+        }
+    }
+
+    fn frame(&self, index: usize) -> Result<TrackedFrame, CompoundError> {
+        let frame_len = self.width as usize * self.height as usize;
+        let pixels = &self.pixels[index * frame_len..(index + 1) * frame_len];
+        let image = GrayImage::new(self.width, self.height, pixels)
+            .map_err(|source| CompoundError::BadFrame { index, source })?;
+        Ok(TrackedFrame {
+            image,
+            reference_from_image: self.poses[index],
+            timestamp_s: 0.0,
+            valid: self.valid[index],
+            segment: self.segments[index],
+        })
+    }
 }
 
 fn per_frame_u32(name: &str, obj: &Bound<'_, PyAny>, n: usize) -> PyResult<Vec<u32>> {
@@ -615,7 +674,7 @@ pub fn compound_plus(
         accumulation: parse_accumulation(accumulation)?,
     };
     let backend = parse_backend(backend)?;
-    let (volume, compounder, skipped) = py
+    let (result, config) = py
         .detach(move || -> Result<_, Error> {
             let plus = read_plus_config(&config_path)?;
             let reconstruction = plus.reconstruction.as_ref().ok_or_else(|| {
@@ -629,38 +688,17 @@ pub fn compound_plus(
             let sequence = read_sequence(&sequence_path, &ReadLimits::default())?;
             let frames = frames_from_sequence(&sequence, Some(&plus), image_to_reference)?;
             drop(sequence);
-            let geometry = match spec {
-                GeometrySpec::Auto {
-                    spacing_mm,
-                    recompute_spacing_z,
-                } => plus_auto_geometry(
-                    &frames,
-                    spacing_mm,
-                    config.mask.effective_clip(),
-                    recompute_spacing_z,
-                )?,
-                GeometrySpec::Explicit(g) => g,
-            };
-            let step = config.skip_interval.max(1) as usize;
             let options = CompounderOptions {
                 backend,
                 ..CompounderOptions::default()
             };
-            let mut compounder = EngineCompounder::new(geometry, config, options)?;
-            let mut skipped = 0u64;
-            for (i, frame) in frames.iter().enumerate() {
-                if i % step == 0 {
-                    compounder.add_frame(frame)?;
-                } else {
-                    skipped += 1;
-                }
-            }
-            let volume = compounder.snapshot()?;
-            Ok((volume, compounder, skipped))
+            let job = CompoundJob::new(&config, &spec, &options);
+            let result = compound_job(&frames[..], &job, |_, _| {})?;
+            Ok((result, config))
         })
         .map_err(PyErr::from)?;
-    let metadata = stats_dict(py, &compounder, skipped)?;
-    Volume::from_engine(py, volume, metadata)
+    let metadata = stats_of(py, &result, &config)?;
+    Volume::from_engine(py, result.volume, metadata)
 }
 
 /// A volume compounded frame by frame, for live use: `add_frame` as frames arrive, `snapshot` for
@@ -808,7 +846,7 @@ impl Compounder {
             .detach(|| -> Result<_, Error> { Ok(self.lock()?.snapshot()?) })
             .map_err(PyErr::from)?;
         let guard = self.lock().map_err(PyErr::from)?;
-        let metadata = stats_dict(py, &guard, 0)?;
+        let metadata = compounder_stats(py, &guard)?;
         drop(guard);
         Volume::from_engine(py, volume, metadata)
     }
@@ -830,7 +868,7 @@ impl Compounder {
     #[getter]
     fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let guard = self.lock().map_err(PyErr::from)?;
-        stats_dict(py, &guard, 0)
+        compounder_stats(py, &guard)
     }
 
     /// Voxels along x, y, z.

@@ -17,8 +17,8 @@ use std::path::PathBuf;
 
 use marus_engine::GrayImage;
 use marus_engine::io::{
-    NamedTransform, ReadLimits, Sequence, SequenceFrame, ToolStatus, TransformName, frames_from_sequence,
-    read_plus_config, read_sequence as engine_read_sequence, write_sequence,
+    IoError, NamedTransform, ReadLimits, Sequence, SequenceFrame, ToolStatus, TransformError, TransformName,
+    frames_from_sequence, read_plus_config, read_sequence as engine_read_sequence, write_sequence,
 };
 use nalgebra::Matrix4;
 use numpy::ndarray::{Ix1, Ix3};
@@ -533,10 +533,14 @@ impl Sweep {
     }
 }
 
-/// Reads a PLUS sequence (`.igs.mha`, `.mha`, `.mhd`, `.igs.nrrd`). `reference_from_image` is the
-/// transform `image_to_reference` resolved per frame through the frame's own transforms and, when
-/// `config` (a PLUS XML file) is given, its `CoordinateDefinitions` (e.g. `ImageToProbe`), exactly as
-/// `marus compound` does. Frames whose chain is not OK are `valid == False`.
+/// Reads a PLUS sequence (`.igs.mha`, `.mha`, `.mhd`, `.igs.nrrd`): every frame, timestamp, named
+/// transform and field. `reference_from_image` is the transform `image_to_reference` resolved per frame
+/// through the frame's own transforms and, when `config` (a PLUS XML file) is given, its
+/// `CoordinateDefinitions` (e.g. `ImageToProbe`), exactly as `marus compound` does; frames whose chain
+/// is not OK are `valid == False`. Without `config`, a sequence whose transforms do not reach
+/// `image_to_reference` (PLUS's own recordings need the config's `ImageToProbe`) is still read: its
+/// `reference_from_image` is NaN, every frame is `valid == False`, and `warnings` says why. With
+/// `config` the poses were asked for, so that is an error.
 #[pyfunction]
 #[pyo3(signature = (path, *, config = None, image_to_reference = "ImageToReference"))]
 pub fn read_sequence(
@@ -545,13 +549,49 @@ pub fn read_sequence(
     config: Option<PathBuf>,
     image_to_reference: &str,
 ) -> PyResult<Sweep> {
-    let (seq, frames) = py
+    let (seq, frames, unresolved) = py
         .detach(move || -> Result<_, crate::errors::Error> {
             let seq = engine_read_sequence(&path, &ReadLimits::default())?;
             let plus = config.as_deref().map(read_plus_config).transpose()?;
-            let frames = frames_from_sequence(&seq, plus.as_ref(), image_to_reference)?;
-            Ok((seq, frames))
+            match frames_from_sequence(&seq, plus.as_ref(), image_to_reference) {
+                Ok(frames) => Ok((seq, frames, None)),
+                Err(
+                    e @ IoError::Transform {
+                        source: TransformError::NoPath { .. },
+                        ..
+                    },
+                ) if plus.is_none() => {
+                    let frames = unplaced_frames(&seq);
+                    Ok((seq, frames, Some(e.to_string())))
+                }
+                Err(e) => Err(e.into()),
+            }
         })
         .map_err(PyErr::from)?;
-    Sweep::from_sequence(py, &seq, &frames)
+    let sweep = Sweep::from_sequence(py, &seq, &frames)?;
+    if let Some(reason) = unresolved {
+        sweep.warnings.bind(py).append(format!(
+            "reference_from_image is not resolved (NaN, every frame invalid): {reason}; pass config= (a PLUS XML with CoordinateDefinitions) or image_to_reference= to resolve it"
+        ))?;
+    }
+    Ok(sweep)
+}
+
+/// Frames whose pose is unknown: NaN, not valid (the images stay in the sequence; `from_sequence`
+/// copies them from there).
+fn unplaced_frames(seq: &Sequence) -> Vec<marus_engine::TrackedFrame> {
+    let [w, h] = seq.image_size;
+    let Ok(blank) = GrayImage::filled(w.max(1), h.max(1), 0) else {
+        return Vec::new();
+    };
+    seq.frames
+        .iter()
+        .map(|f| marus_engine::TrackedFrame {
+            image: blank.clone(),
+            reference_from_image: Matrix4::from_element(f64::NAN),
+            timestamp_s: f.timestamp_s.unwrap_or(f64::NAN),
+            valid: false,
+            segment: 0,
+        })
+        .collect()
 }

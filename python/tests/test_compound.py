@@ -2,6 +2,8 @@
 streaming equals one-shot, segment corrections, the GIL released."""
 
 import os
+import subprocess
+import sys
 import threading
 import time
 
@@ -218,3 +220,22 @@ def test_gil_is_released_while_compounding(sweep_arrays):
     assert longest_pause < 0.5 * timing["compound_s"], (
         f"main thread paused {longest_pause:.3f} s during a {timing['compound_s']:.3f} s compounding"
     )
+
+
+def test_a_headless_gpu_run_prints_nothing_from_mesa():
+    # Mesa's device-selection layer complains about XDG_RUNTIME_DIR on every headless GPU instance;
+    # importing marus turns it off as the CLI does, unless the user configured it.
+    env = {k: v for k, v in os.environ.items() if k not in ("XDG_RUNTIME_DIR", "NODEVICE_SELECT")}
+    script = (
+        "import numpy as np, marus\n"
+        "frames = np.full((3, 20, 30), 100, np.uint8)\n"
+        "poses = np.tile(np.eye(4), (3, 1, 1)); poses[:, 2, 3] = [0.0, 1.0, 2.0]\n"
+        "print(marus.compound(frames, poses, spacing=1.0, backend='gpu').metadata['backend'])\n"
+    )
+    run = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True)
+    if run.returncode != 0:
+        if os.environ.get("MARUS_REQUIRE_GPU") == "1":
+            pytest.fail(f"no GPU run: {run.stderr}")
+        pytest.skip("no wgpu adapter on this machine")
+    assert run.stdout.startswith("gpu"), run.stdout
+    assert "XDG_RUNTIME_DIR" not in run.stderr, run.stderr

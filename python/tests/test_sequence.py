@@ -34,9 +34,30 @@ def test_spine_phantom_reads_with_the_plus_chain(plus_dir):
     assert sweep.frames.mean() > 10  # real B-mode content, not blank frames
 
 
-def test_without_the_config_the_chain_is_incomplete(plus_dir):
-    with pytest.raises(marus.FormatError, match="ImageToReference|Image"):
-        marus.read_sequence(plus_dir / "SpinePhantomFreehand.igs.mha")
+def test_without_the_config_the_sequence_is_read_and_its_poses_left_unresolved(plus_dir):
+    # PLUS's own recording needs the config's ImageToProbe to reach ImageToReference: reading must
+    # still give every frame, time and transform, with the poses marked unknown and the reason said.
+    with_config = marus.read_sequence(plus_dir / "SpinePhantomFreehand.igs.mha", config=plus_dir / "config" / NN_MEAN)
+    sweep = marus.read_sequence(plus_dir / "SpinePhantomFreehand.igs.mha")
+    assert len(sweep) == 21
+    np.testing.assert_array_equal(sweep.frames, with_config.frames)
+    np.testing.assert_array_equal(sweep.timestamps, with_config.timestamps)
+    for name in ("ProbeToTracker", "ReferenceToTracker", "StylusToTracker"):
+        np.testing.assert_array_equal(sweep.transforms[name], with_config.transforms[name])
+    assert np.isnan(sweep.reference_from_image).all()
+    assert not sweep.valid.any()
+    assert len(sweep.warnings) == 1 and "no transform path from Image to Reference" in sweep.warnings[0]
+    assert "config=" in sweep.warnings[0]
+
+
+def test_with_a_config_an_unreachable_pose_is_an_error(plus_dir):
+    # Asking for a transform the config cannot complete is a request that fails, not a warning.
+    with pytest.raises(marus.FormatError, match="no transform path from Image to Nowhere"):
+        marus.read_sequence(
+            plus_dir / "SpinePhantomFreehand.igs.mha",
+            config=plus_dir / "config" / NN_MEAN,
+            image_to_reference="ImageToNowhere",
+        )
 
 
 def test_spine_phantom_round_trips_through_write(plus_dir, tmp_path):

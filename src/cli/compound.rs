@@ -10,8 +10,8 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use marus_engine::compound::{
-    Accumulation, BackendChoice, CompoundConfig, Compounder, CompounderOptions, Compounding, GeometrySpec,
-    Method, ReconstructionOverrides, plus_auto_geometry, plus_reconstruction,
+    Accumulation, BackendChoice, CompoundConfig, CompoundJob, CompoundTimings, CompounderOptions,
+    Compounding, GeometrySpec, Method, ReconstructionOverrides, compound_job, plus_reconstruction,
 };
 use marus_engine::io::{
     PlusConfig, ReadLimits, VolumeWriteOptions, frames_from_sequence, read_plus_config, read_sequence,
@@ -126,62 +126,43 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let transform = args.image_to_reference.as_deref().unwrap_or("ImageToReference");
     let frames = frames_from_sequence(&sequence, plus.as_ref(), transform)
         .with_context(|| format!("placing the frames of {} with {transform}", args.input.display()))?;
+    drop(sequence);
 
-    let geometry = match spec {
-        GeometrySpec::Auto {
-            spacing_mm,
-            recompute_spacing_z,
-        } => plus_auto_geometry(
-            &frames,
-            spacing_mm,
-            config.mask.effective_clip(),
-            recompute_spacing_z,
-        )?,
-        GeometrySpec::Explicit(g) => g,
-    };
     let options = CompounderOptions {
         backend,
         ..CompounderOptions::default()
     };
-    let mut compounder = Compounder::new(geometry, config.clone(), options)?;
-
     let bar = indicatif::ProgressBar::new(frames.len() as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames ({per_sec}, eta {eta})")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    let compound_started = Instant::now();
-    let step = config.skip_interval as usize;
-    let mut skipped_interval = 0u64;
-    for (i, frame) in frames.iter().enumerate() {
-        if i % step == 0 {
-            compounder.add_frame(frame)?;
-        } else {
-            skipped_interval += 1;
-        }
-        bar.inc(1);
-    }
-    compounder.finish()?;
-    let insert_s = compound_started.elapsed().as_secs_f64();
-    let fill_started = Instant::now();
-    let volume = compounder.snapshot()?;
-    let fill_s = fill_started.elapsed().as_secs_f64();
+    let job = CompoundJob::new(&config, &spec, &options);
+    let prepared = started.elapsed().as_secs_f64();
+    let result = compound_job(&frames[..], &job, |done, _| bar.set_position(done as u64))?;
     bar.finish_and_clear();
-    let seconds = compound_started.elapsed().as_secs_f64();
+    let CompoundTimings {
+        setup_s,
+        insert_s,
+        fill_s,
+    } = result.timings;
+    let seconds = insert_s + fill_s;
+    let volume = &result.volume;
     let write_started = Instant::now();
-    write_volume(&args.output, &volume, VolumeWriteOptions::default())
+    write_volume(&args.output, volume, VolumeWriteOptions::default())
         .with_context(|| format!("writing {}", args.output.display()))?;
     let write_s = write_started.elapsed().as_secs_f64();
 
-    let stats = compounder.stats();
+    let stats = &result.stats;
     let used = stats.frames_accepted - stats.frames_outside;
     println!(
-        "compounded {used} of {} frames ({} invalid, {} outside the volume, {skipped_interval} left out by SkipInterval)",
+        "compounded {used} of {} frames ({} invalid, {} outside the volume, {} left out by SkipInterval)",
         frames.len(),
         stats.frames_skipped,
-        stats.frames_outside
+        stats.frames_outside,
+        result.frames_skipped_by_interval
     );
-    let g = compounder.geometry();
+    let g = &volume.geometry;
     println!(
         "volume {}x{}x{} voxels of {:.3}x{:.3}x{:.3} mm, origin ({:.4}, {:.4}, {:.4}) mm -> {}",
         g.dims[0],
@@ -205,7 +186,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         } else {
             format!("{:?}", config.hole_filling)
         },
-        compounder.backend_info()
+        result.backend
     );
     if stats.gathered_splats > 0 {
         // The GPU's slower PLUS-mode path: worth knowing when timing a GPU run.
@@ -223,7 +204,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     // backend idle), hole filling and read-back (the snapshot), the file write, and all of it.
     println!(
         "timing: prepare_s={:.6} insert_s={insert_s:.6} fill_s={fill_s:.6} write_s={write_s:.6} total_s={:.6}",
-        (compound_started - started).as_secs_f64(),
+        prepared + setup_s,
         started.elapsed().as_secs_f64()
     );
     Ok(())

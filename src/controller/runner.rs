@@ -359,5 +359,7 @@ pub fn uncompensated_volume(
         recompute_spacing_z: false,
     };
     let compounded = compound(&frames, &spec, &options.compound, &options.compounder, |_, _| {})?;
-    Ok(Some((compounded.volume, compounded.accumulation)))
+    // `compound` always reads the accumulation back.
+    let accumulation = compounded.accumulation.unwrap_or_default();
+    Ok(Some((compounded.volume, accumulation)))
 }

@@ -8,7 +8,8 @@
 use nalgebra::{Vector3, Vector4};
 
 use super::CompoundError;
-use crate::frame::TrackedFrame;
+use super::job::FramePlacement;
+use crate::frame::{TrackedFrame, pose_is_usable};
 use crate::geometry::VolumeGeometry;
 
 /// The geometry PLUS chooses for `frames` (every valid frame, whatever `SkipInterval` says, as PLUS
@@ -20,11 +21,30 @@ pub fn plus_auto_geometry(
     clip: Option<([i32; 2], [i32; 2])>,
     recompute_spacing_z: bool,
 ) -> Result<VolumeGeometry, CompoundError> {
+    plus_auto_geometry_of(
+        frames.iter().map(FramePlacement::of),
+        spacing_mm,
+        clip,
+        recompute_spacing_z,
+    )
+}
+
+/// [`plus_auto_geometry`] from the frames' placements alone (sizes, poses, validity): the extent needs
+/// no pixels.
+pub fn plus_auto_geometry_of(
+    placements: impl IntoIterator<Item = FramePlacement>,
+    spacing_mm: [f64; 3],
+    clip: Option<([i32; 2], [i32; 2])>,
+    recompute_spacing_z: bool,
+) -> Result<VolumeGeometry, CompoundError> {
     let mut lo = Vector3::repeat(f64::MAX);
     let mut hi = Vector3::repeat(f64::MIN);
     let mut used = 0usize;
-    for frame in frames.iter().filter(|f| f.valid && f.pose_is_usable()) {
-        let (w, h) = (f64::from(frame.image.width()), f64::from(frame.image.height()));
+    for frame in placements
+        .into_iter()
+        .filter(|f| f.valid && pose_is_usable(&f.reference_from_image))
+    {
+        let (w, h) = (f64::from(frame.width), f64::from(frame.height));
         let (mut min_x, mut max_x, mut min_y, mut max_y) = (0.0, w - 1.0, 0.0, h - 1.0);
         if let Some((origin, size)) = clip {
             min_x = f64::max(min_x, f64::from(origin[0]));

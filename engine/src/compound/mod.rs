@@ -2,30 +2,33 @@
 //!
 //! ```text
 //!  TrackedFrame (u8 image, reference_from_image, segment)
-//!     | add_frame: image uploaded once into the frame pool (device memory on the GPU backend)
+//!     | add_frame: image copied once into the frame pool (device memory on the GPU backend)
 //!     v
 //!  volume_from_image = volume_from_reference * reference_from_segment (correction) * segment_from_image
 //!     | params: PLUS fixed-point matrix, gather window, slabs the frame touches
 //!     v
-//!  compound_elect -> compound_splat (forward, PNN / trilinear)   or   compound_vnn (backward, VNN)
+//!  forward splat (PNN / trilinear, PLUS's paste order)  |  order-free sums  |  VNN gather (backward)
 //!     | per-voxel state u32 = grey value << 16 | PLUS accumulation (u16), one buffer per slab
 //!     v
 //!  fill_holes (resolve + PLUS hole filling) -> Volume (u8)
 //! ```
 //!
-//! [`Compounder`] is the one type for all users: the offline CLI (`compound` below), the live sweep
-//! controller (`add_frame` at 50 fps, `set_segment_correction`, `snapshot` for the live view) and the
-//! Python binding (frames as numpy arrays in, the volume as a numpy array out).
+//! [`Compounder`] is the one type for all users: the live sweep controller (`add_frame` at 50 fps,
+//! `set_segment_correction`, `snapshot` for the live view), the Python binding's `Compounder`, and
+//! [`job`]'s one-shot [`compound_job`], which `marus compound` and Python's `compound` and
+//! `compound_plus` call.
 //!
-//! Forward methods reproduce PLUS's sequential paster exactly: MEAN's per-step integer rounding depends on
-//! the order of contributions, so the kernels elect one thread per voxel per frame that applies that
-//! voxel's contributions in PLUS's order (see `cpu::compound_splat`). Corrections therefore re-compound
-//! by replaying the kept frames (already on the device) in order; nothing is uploaded again but the
+//! Forward methods reproduce PLUS's sequential paster exactly: MEAN's per-step integer rounding depends
+//! on the order of contributions, so each backend applies every voxel's contributions in PLUS's order
+//! (the CPU by giving each voxel one owner, `cpu::paste`; the GPU by sorting a frame's contributions by
+//! voxel, `cpu::sorted_paste` mirrors it). Corrections in the PLUS mode therefore re-compound by
+//! replaying the kept frames (already on the device) in order; nothing is uploaded again but the
 //! per-frame parameters.
 
 pub mod config;
 pub mod extent;
 pub mod fill;
+pub mod job;
 pub mod mask;
 pub mod params;
 pub mod plus;
@@ -38,7 +41,11 @@ pub use config::{
     Accumulation, BackendChoice, CompoundConfig, Compounding, ConfigError, DEFAULT_ACCUMULATION, FanMask,
     HoleFillingElement, Method, PixelMask, PlusOptimization,
 };
-pub use extent::plus_auto_geometry;
+pub use extent::{plus_auto_geometry, plus_auto_geometry_of};
+pub use job::{
+    CompoundJob, CompoundResult, CompoundTimings, FramePlacement, FrameSource, GeometrySpec, compound,
+    compound_job,
+};
 pub use params::FrameSkip;
 pub use plus::{
     DEFAULT_HOLE_FILLING, DEFAULT_SPACING_MM, ReconstructionOverrides, plus_geometry, plus_reconstruction,
@@ -81,6 +88,14 @@ pub enum CompoundError {
         halo: u32,
         /// The binding limit.
         max_binding_bytes: u64,
+    },
+    /// A frame handed to a job is not a valid image.
+    #[error("frame {index}: {source}")]
+    BadFrame {
+        /// The frame's index in the job.
+        index: usize,
+        /// What is wrong with it.
+        source: crate::image::ImageError,
     },
     /// The host could not allocate the volume state.
     #[error("the volume state needs {bytes} bytes of host memory, which could not be allocated")]
@@ -543,80 +558,4 @@ impl Compounder {
             })
             .collect()
     }
-}
-
-/// The output lattice of a one-shot [`compound`].
-#[derive(Debug, Clone, PartialEq)]
-pub enum GeometrySpec {
-    /// PLUS's automatic extent from the frames, with this spacing (mm).
-    Auto {
-        /// Voxel spacing, mm.
-        spacing_mm: [f64; 3],
-        /// PLUS `RecomputeOutputSpacing`.
-        recompute_spacing_z: bool,
-    },
-    /// An explicit box.
-    Explicit(VolumeGeometry),
-}
-
-/// What a one-shot [`compound`] produced.
-#[derive(Debug, Clone)]
-pub struct CompoundResult {
-    /// The volume.
-    pub volume: Volume,
-    /// PLUS's accumulation buffer.
-    pub accumulation: Vec<u16>,
-    /// Counters (frames used/skipped, bytes).
-    pub stats: CompoundStats,
-    /// Frames left out by `SkipInterval`.
-    pub frames_skipped_by_interval: u64,
-    /// The backend/adapter used.
-    pub backend: BackendInfo,
-}
-
-/// Compounds `frames` (every `config.skip_interval`-th) into one volume. `progress` is called with
-/// (frames done, frames total) as batches complete.
-pub fn compound(
-    frames: &[TrackedFrame],
-    geometry: &GeometrySpec,
-    config: &CompoundConfig,
-    options: &CompounderOptions,
-    mut progress: impl FnMut(usize, usize),
-) -> Result<CompoundResult, CompoundError> {
-    config.validate()?;
-    let geometry = match geometry {
-        GeometrySpec::Auto {
-            spacing_mm,
-            recompute_spacing_z,
-        } => plus_auto_geometry(
-            frames,
-            *spacing_mm,
-            config.mask.effective_clip(),
-            *recompute_spacing_z,
-        )?,
-        GeometrySpec::Explicit(g) => g.clone(),
-    };
-    let mut compounder = Compounder::new(geometry, config.clone(), options.clone())?;
-    let step = config.skip_interval.max(1) as usize;
-    let mut skipped_by_interval = 0;
-    for (i, frame) in frames.iter().enumerate() {
-        if i % step != 0 {
-            skipped_by_interval += 1;
-            continue;
-        }
-        compounder.add_frame(frame)?;
-        if (i + 1) % options.batch_frames.max(1) == 0 {
-            progress(i + 1, frames.len());
-        }
-    }
-    let volume = compounder.snapshot()?;
-    progress(frames.len(), frames.len());
-    let accumulation = compounder.accumulation()?;
-    Ok(CompoundResult {
-        volume,
-        accumulation,
-        stats: compounder.stats().clone(),
-        frames_skipped_by_interval: skipped_by_interval,
-        backend: compounder.backend_info().clone(),
-    })
 }
