@@ -3,15 +3,14 @@
 //!
 //! ```text
 //!  --connect --> IgtlUltrasoundSource (Image_Reference, or IMAGE + TRANSFORMs paired by timestamp)
-//!       --> TrackedFrame --> LiveVolume (engine Compounder, add_frame as frames arrive) --> OUT.mha
+//!       --> TrackedFrame --> GrowingVolume (engine, add as frames arrive) --> OUT.mha
 //!                                 \--snapshot every 0.5 s--> SlicerServer (--serve PORT)
 //! ```
 //!
-//! Extent. With an explicit extent in the config (`OutputOrigin`/`OutputExtent`) frames go straight into
-//! the final volume. With PLUS's automatic extent (the default), the extent depends on every frame, so
-//! frames are compounded live into a working volume padded around the frames so far (rebuilt from the
-//! kept frames when a frame leaves it), and at the end the kept frames are compounded once into the exact
-//! PLUS extent: OUT.mha is then byte for byte what `marus compound` makes of the same frames.
+//! Extent: the engine's `GrowingVolume` compounds into the config's explicit box, or, with PLUS's
+//! automatic extent (the default), into a working volume that grows with the frames, and at the end
+//! compounds the kept frames once into the exact PLUS extent: OUT.mha is then byte for byte what
+//! `marus compound` makes of the same frames.
 //!
 //! Nothing is lost silently: messages that arrive while the receive queue is full, images without a pose
 //! within the pairing tolerance, unusable images and IMAGEs from another device name than the expected
@@ -32,12 +31,9 @@ use marus_drivers::igtl::{
     SlicerServer, UltrasoundStreamConfig,
 };
 use marus_drivers::{Clock, SystemClock, UltrasoundSource};
-use marus_engine::compound::{
-    BackendChoice, CompoundConfig, Compounder, CompounderOptions, GeometrySpec, plus_auto_geometry,
-};
+use marus_engine::TrackedFrame;
+use marus_engine::compound::{BackendChoice, CompounderOptions, GrowingVolume};
 use marus_engine::io::{TransformName, VolumeWriteOptions, write_volume};
-use marus_engine::{TrackedFrame, Volume, VolumeGeometry};
-use nalgebra::Vector4;
 
 use crate::cli::compound::{Reconstruction, reconstruction};
 
@@ -93,156 +89,6 @@ pub struct Args {
 
 /// How often the served volume is refreshed.
 const SERVE_INTERVAL: Duration = Duration::from_millis(500);
-
-/// Padding of the working volume around the frames so far, as a fraction of their extent (at least 10 mm).
-const WORKING_PADDING: f64 = 0.5;
-
-/// The volume being compounded live (see the module docs for the two extent cases).
-struct LiveVolume {
-    config: CompoundConfig,
-    options: CompounderOptions,
-    spec: GeometrySpec,
-    /// Every frame received, and whether it is compounded (PLUS `SkipInterval`).
-    frames: Vec<(TrackedFrame, bool)>,
-    working: Option<Compounder>,
-    rebuilds: u64,
-}
-
-impl LiveVolume {
-    fn new(config: CompoundConfig, options: CompounderOptions, spec: GeometrySpec) -> Self {
-        Self {
-            config,
-            options,
-            spec,
-            frames: Vec::new(),
-            working: None,
-            rebuilds: 0,
-        }
-    }
-
-    fn clip(&self) -> Option<([i32; 2], [i32; 2])> {
-        self.config.mask.effective_clip()
-    }
-
-    fn compounder(&self, geometry: VolumeGeometry) -> anyhow::Result<Compounder> {
-        Ok(Compounder::new(
-            geometry,
-            self.config.clone(),
-            self.options.clone(),
-        )?)
-    }
-
-    /// A fresh compounder on `geometry` with every kept frame replayed in order.
-    fn rebuilt(&self, geometry: VolumeGeometry) -> anyhow::Result<Compounder> {
-        let mut c = self.compounder(geometry)?;
-        for (frame, compound) in &self.frames {
-            if *compound {
-                c.add_frame(frame)?;
-            }
-        }
-        Ok(c)
-    }
-
-    fn add(&mut self, frame: TrackedFrame) -> anyhow::Result<()> {
-        let compound = self
-            .frames
-            .len()
-            .is_multiple_of(self.config.skip_interval.max(1) as usize);
-        self.frames.push((frame, compound));
-        let Some((frame, _)) = self.frames.last() else {
-            return Ok(());
-        };
-        match &self.spec {
-            GeometrySpec::Explicit(g) => {
-                if self.working.is_none() {
-                    self.working = Some(self.compounder(g.clone())?);
-                }
-                if compound && let Some(c) = self.working.as_mut() {
-                    c.add_frame(frame)?;
-                }
-            }
-            GeometrySpec::Auto { spacing_mm, .. } => {
-                let inside = self
-                    .working
-                    .as_ref()
-                    .is_some_and(|c| frame_inside(c.geometry(), frame, self.clip()));
-                if inside {
-                    if compound && let Some(c) = self.working.as_mut() {
-                        c.add_frame(frame)?;
-                    }
-                } else if frame.valid && frame.pose_is_usable() {
-                    let frames: Vec<TrackedFrame> = self.frames.iter().map(|(f, _)| f.clone()).collect();
-                    let tight = plus_auto_geometry(&frames, *spacing_mm, self.clip(), false)?;
-                    self.working = Some(self.rebuilt(padded(&tight)?)?);
-                    self.rebuilds += 1;
-                }
-            }
-        }
-        Ok(())
-    }
-
-    fn snapshot(&mut self) -> anyhow::Result<Option<Volume>> {
-        match self.working.as_mut() {
-            Some(c) => Ok(Some(c.snapshot()?)),
-            None => Ok(None),
-        }
-    }
-
-    /// The final volume: the working one for an explicit extent, else the exact PLUS extent.
-    fn finish(mut self) -> anyhow::Result<(Volume, Compounder)> {
-        let mut final_compounder = match &self.spec {
-            GeometrySpec::Explicit(_) => match self.working.take() {
-                Some(c) => c,
-                None => bail!("no frame was received: nothing to compound"),
-            },
-            GeometrySpec::Auto {
-                spacing_mm,
-                recompute_spacing_z,
-            } => {
-                let frames: Vec<TrackedFrame> = self.frames.iter().map(|(f, _)| f.clone()).collect();
-                let geometry = plus_auto_geometry(&frames, *spacing_mm, self.clip(), *recompute_spacing_z)
-                    .context("choosing the output extent from the received frames")?;
-                self.rebuilt(geometry)?
-            }
-        };
-        Ok((final_compounder.snapshot()?, final_compounder))
-    }
-}
-
-/// Whether the frame's clip-rectangle corners fall inside `g`.
-fn frame_inside(g: &VolumeGeometry, frame: &TrackedFrame, clip: Option<([i32; 2], [i32; 2])>) -> bool {
-    let (w, h) = (
-        f64::from(frame.image.width()) - 1.0,
-        f64::from(frame.image.height()) - 1.0,
-    );
-    let (x0, x1, y0, y1) = match clip {
-        Some((o, s)) => (
-            f64::from(o[0]).max(0.0),
-            f64::from(o[0] + s[0]).min(w),
-            f64::from(o[1]).max(0.0),
-            f64::from(o[1] + s[1]).min(h),
-        ),
-        None => (0.0, w, 0.0, h),
-    };
-    let volume_from_image = g.volume_from_reference() * frame.reference_from_image;
-    [(x0, y0), (x0, y1), (x1, y0), (x1, y1)].iter().all(|&(x, y)| {
-        let p = volume_from_image * Vector4::new(x, y, 0.0, 1.0);
-        (0..3).all(|a| p[a] >= 0.0 && p[a] <= f64::from(g.dims[a] - 1))
-    })
-}
-
-/// `tight` grown on every side by [`WORKING_PADDING`] of its extent (at least 10 mm).
-fn padded(tight: &VolumeGeometry) -> anyhow::Result<VolumeGeometry> {
-    let mut origin = tight.origin_mm;
-    let mut dims = tight.dims;
-    for a in 0..3 {
-        let span = f64::from(tight.dims[a] - 1) * tight.spacing_mm[a];
-        let pad_voxels = ((span * WORKING_PADDING).max(10.0) / tight.spacing_mm[a]).ceil();
-        origin[a] -= pad_voxels * tight.spacing_mm[a];
-        dims[a] += 2 * pad_voxels as u32;
-    }
-    Ok(VolumeGeometry::new(origin, tight.spacing_mm, dims)?)
-}
 
 fn stream_config(
     args: &Args,
@@ -315,7 +161,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         .map(|port| SlicerServer::bind(&format!("0.0.0.0:{port}"), SlicerOptions::default()))
         .transpose()
         .context("starting the 3D Slicer server (--serve)")?;
-    let mut live = LiveVolume::new(config, options, spec);
+    let mut live = GrowingVolume::new(config, options, spec);
 
     let started = Instant::now();
     let mut last_served = Instant::now();
@@ -380,23 +226,24 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     // What arrived after the stop condition is not compounded, but it is not "lost" either.
     let stats = source.stats();
     let lost = source.dropped_frames();
-    let rebuilds = live.rebuilds;
+    let rebuilds = live.rebuilds();
     let live_seconds = first_frame_at.map_or(0.0, |t| t.elapsed().as_secs_f64());
     let finish_started = Instant::now();
-    let (volume, compounder) = live.finish()?;
+    let result = live.finish()?;
+    let volume = &result.volume;
     if let Some(s) = slicer.as_mut() {
-        s.publish_volume(&volume, IgtlTimestamp::from_secs_f64(clock.now_s()))?;
+        s.publish_volume(volume, IgtlTimestamp::from_secs_f64(clock.now_s()))?;
     }
-    write_volume(output, &volume, VolumeWriteOptions::default())
+    write_volume(output, volume, VolumeWriteOptions::default())
         .with_context(|| format!("writing {}", output.display()))?;
 
-    let g = compounder.geometry();
+    let g = &volume.geometry;
     println!(
         "received {received} frames in {live_seconds:.2} s over {} connection(s); compounded {} ({} invalid, {} outside)",
         stats.connections,
-        compounder.stats().frames_accepted - compounder.stats().frames_outside,
-        compounder.stats().frames_skipped,
-        compounder.stats().frames_outside,
+        result.stats.frames_accepted - result.stats.frames_outside,
+        result.stats.frames_skipped,
+        result.stats.frames_outside,
     );
     println!(
         "lost {lost} frames: {} messages dropped (receive queue full: compounding too slow), {} images without a pose \

@@ -28,6 +28,7 @@
 pub mod config;
 pub mod extent;
 pub mod fill;
+pub mod growing;
 pub mod job;
 pub mod mask;
 pub mod params;
@@ -42,6 +43,7 @@ pub use config::{
     HoleFillingElement, Method, PixelMask, PlusOptimization,
 };
 pub use extent::{plus_auto_geometry, plus_auto_geometry_of};
+pub use growing::GrowingVolume;
 pub use job::{
     CompoundJob, CompoundResult, CompoundTimings, FramePlacement, FrameSource, GeometrySpec, compound,
     compound_job,
@@ -89,6 +91,9 @@ pub enum CompoundError {
         /// The binding limit.
         max_binding_bytes: u64,
     },
+    /// A stream ended before its first frame.
+    #[error("no frame was received: nothing to compound")]
+    NoFrames,
     /// A frame handed to a job is not a valid image.
     #[error("frame {index}: {source}")]
     BadFrame {
