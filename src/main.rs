@@ -17,21 +17,21 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Compound a tracked ultrasound sequence into a 3D volume (PLUS-compatible).
-    Compound(cli::compound::Args),
+    Compound(cli::compound::CompoundArgs),
     /// Plan a sweep from one RGB-D + IR camera frame: the drawn line, its normals, the probe poses.
-    Plan(cli::plan::Args),
+    Plan(cli::plan::PlanArgs),
     /// Re-register the object from marker positions before and after a motion.
-    Register(cli::register::Args),
+    Register(cli::register::RegisterArgs),
     /// Hand-eye calibration: `base_from_camera` from paired points.
-    Calibrate(cli::calibrate::Args),
+    Calibrate(cli::calibrate::CalibrateArgs),
     /// Run a motion-aware sweep on the digital twin from a scenario file.
     Sweep(cli::sweep::SweepArgs),
     /// Run the built-in demo sweep (one large object motion) on the digital twin.
     Demo(cli::sweep::DemoArgs),
     /// Compound a live PLUS Server / SUPRA OpenIGTLink stream; optionally serve it to 3D Slicer.
-    Live(cli::live::Args),
+    Live(cli::live::LiveArgs),
     /// Run one of the paper's experiments on the digital twin (`motion`: Sec. III-B).
-    Experiment(cli::experiment::Args),
+    Experiment(cli::experiment::ExperimentArgs),
 }
 
 /// Mesa's Vulkan device-selection layer (loaded implicitly with lavapipe) tries to reach a Wayland

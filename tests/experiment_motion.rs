@@ -9,7 +9,7 @@
 use std::process::Command;
 
 use marus::session::experiment::{
-    MeanSd, Method, MotionExperiment, MotionExperimentOptions, MotionKind, TrialOutcome,
+    MeanSd, MotionExperiment, MotionExperimentOptions, MotionKind, ScoredMethod, TrialOutcome,
     run_motion_experiment,
 };
 use marus_pipeline::registration::Decision;
@@ -59,7 +59,7 @@ fn every_motion_is_compensated_within_the_target_and_beats_the_paper_method() {
             "{name}: {} deg",
             ours.rotation_error_deg
         );
-        for method in Method::ALL {
+        for method in ScoredMethod::ALL {
             let m = trial.method(method).unwrap();
             assert!(
                 m.e_mc_mm.is_finite() && m.e_mc_mm > 0.0 && m.e_mc_mm < 10.0,
@@ -116,7 +116,7 @@ fn every_motion_is_compensated_within_the_target_and_beats_the_paper_method() {
             .filter(|t| t.kind == group.kind && group.magnitude.is_none_or(|m| t.magnitude == m))
             .collect();
         assert_eq!(group.trials, members.len());
-        for method in Method::ALL {
+        for method in ScoredMethod::ALL {
             let e_mc: Vec<f64> = members
                 .iter()
                 .filter_map(|t| t.method(method).map(|m| m.e_mc_mm))

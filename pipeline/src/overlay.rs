@@ -8,7 +8,7 @@ use image::{Rgb, RgbImage};
 use nalgebra::{Point2, Point3};
 
 use crate::camera::CameraIntrinsics;
-use crate::vision::SweepPath;
+use crate::vision::DetectedPath;
 
 const GREEN: Rgb<u8> = Rgb([40, 230, 60]);
 const YELLOW: Rgb<u8> = Rgb([255, 230, 0]);
@@ -66,7 +66,7 @@ fn cross(image: &mut RgbImage, centre: Point2<f64>, size: f64, colour: Rgb<u8>) 
 pub fn draw_overlay(
     rgb: &RgbImage,
     camera: &CameraIntrinsics,
-    path: &SweepPath,
+    path: &DetectedPath,
     key_points_camera_mm: &[Point3<f64>],
 ) -> RgbImage {
     let mut image = rgb.clone();

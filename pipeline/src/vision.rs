@@ -92,7 +92,7 @@ pub enum VisionError {
 
 /// The sweep path of one frame.
 #[derive(Debug, Clone)]
-pub struct SweepPath {
+pub struct DetectedPath {
     /// Markers and rejected blobs.
     pub markers: MarkerFrame,
     /// Indices into `markers.markers` of the start and end markers.
@@ -285,7 +285,7 @@ pub fn extract_sweep_path(
     frame: &RgbdFrame,
     camera: &CameraIntrinsics,
     params: &VisionParams,
-) -> Result<SweepPath, VisionError> {
+) -> Result<DetectedPath, VisionError> {
     let mut timings = StageTimings::default();
     let mut clock = std::time::Instant::now();
     let mut lap = |slot: &mut f64| {
@@ -363,7 +363,7 @@ pub fn extract_sweep_path(
         (filled, 0)
     };
     lap(&mut timings.normals_ms);
-    Ok(SweepPath {
+    Ok(DetectedPath {
         markers,
         end_markers,
         line,

@@ -19,7 +19,7 @@ use marus_pipeline::markers::{
 use marus_pipeline::normals::NormalMethod;
 use marus_pipeline::synthetic::random::{SceneRanges, SweepScene, random_sweep_scene};
 use marus_pipeline::synthetic::{Occluder, Rendered, Renderer, SensorModel, SolidShape, SphereMarker};
-use marus_pipeline::vision::{SweepPath, VisionParams, extract_sweep_path};
+use marus_pipeline::vision::{DetectedPath, VisionParams, extract_sweep_path};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -88,7 +88,7 @@ fn paper() -> VisionParams {
 }
 
 /// Per-point 3D errors of a trajectory against the true centre line.
-fn trajectory_errors(path: &SweepPath, case: &Case) -> Vec<f64> {
+fn trajectory_errors(path: &DetectedPath, case: &Case) -> Vec<f64> {
     path.trajectory_camera_mm
         .iter()
         .map(|p| polyline::distance_to(p, &case.rendered.truth.line_camera_mm))
@@ -96,7 +96,7 @@ fn trajectory_errors(path: &SweepPath, case: &Case) -> Vec<f64> {
 }
 
 /// Fraction of the visible true centre line within 2 mm of the trajectory.
-fn coverage(path: &SweepPath, case: &Case) -> f64 {
+fn coverage(path: &DetectedPath, case: &Case) -> f64 {
     let truth = &case.rendered.truth;
     let visible: Vec<&Point3<f64>> = truth
         .line_camera_mm
@@ -112,7 +112,7 @@ fn coverage(path: &SweepPath, case: &Case) -> f64 {
     near as f64 / visible.len().max(1) as f64
 }
 
-fn run(case: &Case, params: &VisionParams) -> SweepPath {
+fn run(case: &Case, params: &VisionParams) -> DetectedPath {
     extract_sweep_path(&case.rendered.frame, &camera(), params).expect("the scene has a visible line")
 }
 

@@ -6,12 +6,12 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::errors::{Error, config_err};
-use crate::volume::Volume;
+use crate::volume::PyVolume;
 
 /// The result of `compare`: coverage of each volume on the common grid and, over the voxels both
 /// cover, the error metrics (None where undefined: no overlap, or NCC of a constant volume).
-#[pyclass(module = "marus", frozen)]
-pub struct Comparison {
+#[pyclass(name = "Comparison", module = "marus", frozen)]
+pub struct PyComparison {
     inner: EngineComparison,
     names: (String, String),
 }
@@ -21,7 +21,7 @@ fn metric(c: &EngineComparison, f: impl Fn(&marus_engine::compare::OverlapMetric
 }
 
 #[pymethods]
-impl Comparison {
+impl PyComparison {
     /// Mean absolute difference over the overlap (grey levels).
     #[getter]
     fn mae(&self) -> Option<f64> {
@@ -202,18 +202,18 @@ impl Comparison {
 #[pyo3(signature = (a, b, *, grid = None, resampling = "linear", tolerance = 2.0, background = 0.0, names = None))]
 pub fn compare(
     py: Python<'_>,
-    a: &Bound<'_, Volume>,
-    b: &Bound<'_, Volume>,
+    a: &Bound<'_, PyVolume>,
+    b: &Bound<'_, PyVolume>,
     grid: Option<&Bound<'_, PyAny>>,
     resampling: &str,
     tolerance: f64,
     background: f64,
     names: Option<(String, String)>,
-) -> PyResult<Comparison> {
+) -> PyResult<PyComparison> {
     let grid = match grid.filter(|g| !g.is_none()) {
         None => CompareGrid::First,
         Some(g) => {
-            if let Ok(volume) = g.cast::<Volume>() {
+            if let Ok(volume) = g.cast::<PyVolume>() {
                 CompareGrid::Explicit(volume.get().geometry().clone())
             } else {
                 match g.extract::<String>().as_deref() {
@@ -245,7 +245,7 @@ pub fn compare(
     let inner = py
         .detach(|| marus_engine::compare::compare(view_a, view_b, &options))
         .map_err(|e| PyErr::from(Error::from(e)))?;
-    Ok(Comparison {
+    Ok(PyComparison {
         inner,
         names: names.unwrap_or_else(|| ("a".into(), "b".into())),
     })

@@ -47,7 +47,7 @@ use pyo3::types::{PyDict, PyList};
 use crate::arrays::{self, bad_argument};
 use crate::errors::{Error, config_err, py_err};
 use crate::sweep::borrow_frames;
-use crate::volume::Volume;
+use crate::volume::PyVolume;
 
 /// A dict key compared the PLUS way and the Python way at once: `FanAnglesDeg` == `fan_angles_deg`.
 fn norm_key(key: &str) -> String {
@@ -321,7 +321,7 @@ fn parse_extent(extent: Option<&Bound<'_, PyAny>>, spacing: Option<&Bound<'_, Py
     let spacing = spacing.filter(|s| !s.is_none());
     let extent = extent.filter(|e| !e.is_none());
     if let Some(e) = extent
-        && let Ok(volume) = e.cast::<Volume>()
+        && let Ok(volume) = e.cast::<PyVolume>()
     {
         if spacing.is_some() {
             return Err(config_err(
@@ -493,7 +493,7 @@ pub fn compound(
     vnn_max_distance_mm: f64,
     accumulation: Option<&str>,
     backend: &str,
-) -> PyResult<Volume> {
+) -> PyResult<PyVolume> {
     let no_fill = pyo3::types::PyBool::new(py, false).to_owned().into_any();
     let config = ConfigArgs {
         method,
@@ -560,7 +560,7 @@ pub fn compound(
         .map_err(py_err)?;
     drop(pixels);
     let metadata = stats_of(py, &result, &config)?;
-    Volume::from_engine(py, result.volume, metadata)
+    PyVolume::from_engine(py, result.volume, metadata)
 }
 
 /// The frames of one uint8[N, H, W] array with their poses, built one at a time as the job asks for
@@ -665,7 +665,7 @@ pub fn compound_plus(
     spacing: Option<f64>,
     accumulation: Option<&str>,
     backend: &str,
-) -> PyResult<Volume> {
+) -> PyResult<PyVolume> {
     let overrides = ReconstructionOverrides {
         method: method.map(parse_method).transpose()?,
         compounding: compounding.map(parse_compounding).transpose()?,
@@ -698,7 +698,7 @@ pub fn compound_plus(
         })
         .map_err(PyErr::from)?;
     let metadata = stats_of(py, &result, &config)?;
-    Volume::from_engine(py, result.volume, metadata)
+    PyVolume::from_engine(py, result.volume, metadata)
 }
 
 /// A volume compounded frame by frame, for live use: `add_frame` as frames arrive, `snapshot` for
@@ -711,12 +711,12 @@ pub fn compound_plus(
 /// `Volume` (its lattice) or `{"origin", "dims", "direction"}` with `spacing` (a live volume needs a
 /// fixed box). The other keywords are those of `compound`. Calls release the GIL; the compounder may
 /// be shared between threads (calls are serialised).
-#[pyclass(module = "marus", frozen)]
-pub struct Compounder {
+#[pyclass(name = "Compounder", module = "marus", frozen)]
+pub struct PyCompounder {
     inner: Mutex<EngineCompounder>,
 }
 
-impl Compounder {
+impl PyCompounder {
     fn lock(&self) -> Result<MutexGuard<'_, EngineCompounder>, Error> {
         self.inner.lock().map_err(|_| {
             Error::Config("the compounder is unusable: an earlier call failed inside the engine".into())
@@ -725,7 +725,7 @@ impl Compounder {
 }
 
 #[pymethods]
-impl Compounder {
+impl PyCompounder {
     #[new]
     #[pyo3(signature = (
         *, extent, spacing = None, method = "pnn", compounding = "mean", fill_holes = None, clip = None,
@@ -841,14 +841,14 @@ impl Compounder {
 
     /// Every kept frame compounded (hole-filled if configured), as a `Volume`. The GIL is released
     /// while the engine works.
-    fn snapshot(&self, py: Python<'_>) -> PyResult<Volume> {
+    fn snapshot(&self, py: Python<'_>) -> PyResult<PyVolume> {
         let volume = py
             .detach(|| -> Result<_, Error> { Ok(self.lock()?.snapshot()?) })
             .map_err(PyErr::from)?;
         let guard = self.lock().map_err(PyErr::from)?;
         let metadata = compounder_stats(py, &guard)?;
         drop(guard);
-        Volume::from_engine(py, volume, metadata)
+        PyVolume::from_engine(py, volume, metadata)
     }
 
     /// Compounds the frames added since the last flush (`snapshot` does this itself).

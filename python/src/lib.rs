@@ -34,12 +34,12 @@ use pyo3::prelude::*;
 #[pymodule]
 fn _marus(m: &Bound<'_, PyModule>) -> PyResult<()> {
     errors::register(m)?;
-    m.add_class::<volume::Volume>()?;
+    m.add_class::<volume::PyVolume>()?;
     m.add_class::<sweep::Sweep>()?;
-    m.add_class::<compounding::Compounder>()?;
-    m.add_class::<comparison::Comparison>()?;
+    m.add_class::<compounding::PyCompounder>()?;
+    m.add_class::<comparison::PyComparison>()?;
     m.add_class::<pipeline::Plan>()?;
-    m.add_class::<pipeline::Registration>()?;
+    m.add_class::<pipeline::PyRegistration>()?;
     m.add_class::<pipeline::Calibration>()?;
     m.add_function(wrap_pyfunction!(volume::read_volume, m)?)?;
     m.add_function(wrap_pyfunction!(sweep::read_sequence, m)?)?;

@@ -254,8 +254,8 @@ fn isometry_to_numpy<'py>(py: Python<'py>, t: &Isometry3<f64>) -> Bound<'py, PyA
 }
 
 /// A re-registration (the content of `marus register`'s RESULT.json).
-#[pyclass(module = "marus", frozen, get_all)]
-pub struct Registration {
+#[pyclass(name = "Registration", module = "marus", frozen, get_all)]
+pub struct PyRegistration {
     /// float64[4, 4]: the object motion, in the frame of the marker positions.
     after_from_before: Py<PyAny>,
     /// Robust: RMS leave-one-out residual of the retained markers; paper: Eq. 6 on the last marker, mm.
@@ -285,7 +285,7 @@ pub struct Registration {
 }
 
 #[pymethods]
-impl Registration {
+impl PyRegistration {
     fn __repr__(&self) -> String {
         format!(
             "Registration({}, e_mc_mm={:.3}, excluded_markers={:?}, expected_path_error_mm={:.3})",
@@ -312,7 +312,7 @@ pub fn register_markers(
     marker_sd_mm: (f64, f64),
     frames_averaged: usize,
     resume_threshold_mm: f64,
-) -> PyResult<Registration> {
+) -> PyResult<PyRegistration> {
     let before = arrays::points3("before", before)?;
     let after_points = arrays::points3("after", after)?;
     if before.len() != after_points.len() {
@@ -359,7 +359,7 @@ pub fn register_markers(
     let r = py
         .detach(|| engine_register(&before, &after_points, path.as_deref(), &params))
         .map_err(|e| pipeline_err(&e))?;
-    Ok(Registration {
+    Ok(PyRegistration {
         after_from_before: isometry_to_numpy(py, &r.after_from_before).unbind(),
         e_mc_mm: r.e_mc_mm,
         e_mc_paper_mm: r.e_mc_paper_mm,

@@ -75,14 +75,14 @@ pub fn borrow_voxels<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<Borro
 /// Build one from any uint8/float32/float64 array with `Volume(array, spacing=..., origin=...,
 /// direction=...)`; volumes come from `read_volume`, `compound`, `compound_plus` and
 /// `Compounder.snapshot`. `metadata` holds what made the volume (backend, frame counts).
-#[pyclass(module = "marus", frozen)]
-pub struct Volume {
+#[pyclass(name = "Volume", module = "marus", frozen)]
+pub struct PyVolume {
     array: Py<PyAny>,
     geometry: VolumeGeometry,
     metadata: Py<PyDict>,
 }
 
-impl Volume {
+impl PyVolume {
     /// Wraps an engine volume (the voxels move into numpy, no copy).
     pub fn from_engine(
         py: Python<'_>,
@@ -150,7 +150,7 @@ pub fn geometry_for(
 }
 
 #[pymethods]
-impl Volume {
+impl PyVolume {
     /// `array`: uint8, float32 or float64, shape `(nz, ny, nx)` (indexed `[z, y, x]`, as SimpleITK's
     /// `GetArrayFromImage`); kept as it is, without a copy when it is C-contiguous. `spacing` (mm, one
     /// number or `(sx, sy, sz)`), `origin` (mm, centre of voxel (0, 0, 0)), `direction` (3x3 rotation whose
@@ -303,13 +303,13 @@ impl Volume {
 /// `as_float=True` they are kept as float64 (PLUS float references, ImFusion exports).
 #[pyfunction]
 #[pyo3(signature = (path, *, as_float = false))]
-pub fn read_volume(py: Python<'_>, path: PathBuf, as_float: bool) -> PyResult<Volume> {
+pub fn read_volume(py: Python<'_>, path: PathBuf, as_float: bool) -> PyResult<PyVolume> {
     let limits = ReadLimits::default();
     if as_float {
         let volume = py
             .detach(move || read_scalar_volume(&path, &limits))
             .map_err(py_err)?;
-        return Volume::from_scalar(py, volume);
+        return PyVolume::from_scalar(py, volume);
     }
     let (volume, info) = py
         .detach(move || marus_engine::io::read_volume_with_info(&path, &limits))
@@ -319,5 +319,5 @@ pub fn read_volume(py: Python<'_>, path: PathBuf, as_float: bool) -> PyResult<Vo
     if let Some(conversion) = &info.conversion {
         metadata.set_item("conversion", format!("{conversion:?}"))?;
     }
-    Volume::from_engine(py, volume, metadata)
+    PyVolume::from_engine(py, volume, metadata)
 }

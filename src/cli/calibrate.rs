@@ -24,7 +24,7 @@ use nalgebra::Point3;
 
 /// `marus calibrate --pairs PAIRS.json --output CALIB.json`
 #[derive(clap::Args, Debug)]
-pub struct Args {
+pub struct CalibrateArgs {
     /// `{"camera_mm": [...], "base_mm": [...]}`
     #[arg(long)]
     pub pairs: Option<PathBuf>,
@@ -92,7 +92,7 @@ fn read_pairs(path: &std::path::Path) -> anyhow::Result<Pairs> {
     Ok((to_points(&file.camera_mm), to_points(&file.base_mm)))
 }
 
-pub fn run(args: &Args) -> anyhow::Result<()> {
+pub fn run(args: &CalibrateArgs) -> anyhow::Result<()> {
     if !(args.outlier_floor_mm.is_finite() && args.outlier_floor_mm >= 0.0) {
         bail!(
             "--outlier-floor-mm must be a length >= 0, got {}",
@@ -156,7 +156,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
 #[cfg(feature = "opencv")]
 mod chessboard {
     //! `--chessboard`: paired points from chessboard images and the touched corners.
-    use super::Args;
+    use super::CalibrateArgs;
     use anyhow::{Context, bail};
     use marus_pipeline::CameraIntrinsics;
     use marus_pipeline::calibration::detect::{
@@ -181,7 +181,7 @@ mod chessboard {
     }
 
     /// Camera-frame and base-frame positions of every touched corner, and the intrinsics.
-    pub fn pairs(args: &Args) -> anyhow::Result<(super::Pairs, CameraIntrinsics)> {
+    pub fn pairs(args: &CalibrateArgs) -> anyhow::Result<(super::Pairs, CameraIntrinsics)> {
         let Some(intrinsics_path) = &args.intrinsics else {
             bail!("--chessboard needs --intrinsics CAMERA.json")
         };
@@ -253,7 +253,7 @@ mod chessboard {
 #[cfg(feature = "opencv")]
 mod aruco_route {
     //! `--aruco`: the marker pose for `base_from_aruco`.
-    use super::Args;
+    use super::CalibrateArgs;
     use anyhow::{Context, bail};
     use marus_pipeline::CameraIntrinsics;
     use marus_pipeline::calibration::detect::{ArucoDictionary, aruco_pose, detect_aruco, load_gray};
@@ -261,7 +261,7 @@ mod aruco_route {
 
     /// `camera_from_aruco` when `--aruco` is given.
     pub fn base_from_aruco_if_asked(
-        args: &Args,
+        args: &CalibrateArgs,
         intrinsics: Option<&CameraIntrinsics>,
     ) -> anyhow::Result<Option<Isometry3<f64>>> {
         let Some(image_path) = &args.aruco else {

@@ -20,7 +20,7 @@ use marus_engine::io::{
 
 /// `marus compound --input SEQ [--config PLUS.xml] [--image-to-reference NAME] --output OUT.(mha|nrrd) ...`
 #[derive(clap::Args, Debug)]
-pub struct Args {
+pub struct CompoundArgs {
     /// Tracked sequence (`.igs.mha`, `.mha`, `.mhd`).
     #[arg(long)]
     pub input: PathBuf,
@@ -108,7 +108,7 @@ pub(crate) fn reconstruction(
     Ok(Reconstruction { plus, config, spec })
 }
 
-pub fn run(args: &Args) -> anyhow::Result<()> {
+pub fn run(args: &CompoundArgs) -> anyhow::Result<()> {
     let backend = BackendChoice::parse(&args.backend)
         .with_context(|| format!("--backend {:?}: expected auto, gpu or cpu", args.backend))?;
     let Reconstruction { plus, config, spec } = reconstruction(

@@ -14,7 +14,7 @@ use marus_drivers::sim::Scenario;
 
 /// `marus experiment <EXPERIMENT>`
 #[derive(clap::Args, Debug)]
-pub struct Args {
+pub struct ExperimentArgs {
     /// Which experiment.
     #[command(subcommand)]
     pub experiment: Experiment,
@@ -47,7 +47,7 @@ pub struct MotionArgs {
     pub quiet: bool,
 }
 
-pub fn run(args: &Args) -> anyhow::Result<()> {
+pub fn run(args: &ExperimentArgs) -> anyhow::Result<()> {
     match &args.experiment {
         Experiment::Motion(motion) => run_motion(motion),
     }

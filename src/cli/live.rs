@@ -40,7 +40,7 @@ use crate::cli::compound::{Reconstruction, reconstruction};
 /// `marus live --connect HOST:PORT --output OUT.mha (--frames N | --seconds S) ...`
 #[derive(clap::Args, Debug)]
 #[command(group(clap::ArgGroup::new("stop").required(true).multiple(true).args(["frames", "seconds"])))]
-pub struct Args {
+pub struct LiveArgs {
     /// The PLUS Server / SUPRA OpenIGTLink server, `host:port`.
     #[arg(long)]
     pub connect: String,
@@ -91,7 +91,7 @@ pub struct Args {
 const SERVE_INTERVAL: Duration = Duration::from_millis(500);
 
 fn stream_config(
-    args: &Args,
+    args: &LiveArgs,
     plus: Option<&marus_engine::io::PlusConfig>,
 ) -> anyhow::Result<UltrasoundStreamConfig> {
     let image_to_probe = plus.and_then(|p| {
@@ -137,7 +137,7 @@ fn stream_config(
     Ok(config)
 }
 
-pub fn run(args: &Args) -> anyhow::Result<()> {
+pub fn run(args: &LiveArgs) -> anyhow::Result<()> {
     if args.check {
         return check(args);
     }
@@ -292,7 +292,7 @@ struct Seen {
 }
 
 /// `marus live --check`: lists what the sender sends (see the module docs).
-fn check(args: &Args) -> anyhow::Result<()> {
+fn check(args: &LiveArgs) -> anyhow::Result<()> {
     use marus_drivers::igtl::{ClientEvent, Content, IgtlClient, device_names};
     let seconds = args.seconds.unwrap_or(5.0);
     let expected = args.image_device.clone().unwrap_or_else(|| {

@@ -24,13 +24,13 @@ use marus_pipeline::line::Seed;
 use marus_pipeline::markers::RejectedBlob;
 use marus_pipeline::overlay::draw_overlay;
 use marus_pipeline::planning::{PlanningParams, plan_sweep};
-use marus_pipeline::vision::{StageTimings, SweepPath, VisionError, VisionParams, extract_sweep_path};
+use marus_pipeline::vision::{DetectedPath, StageTimings, VisionError, VisionParams, extract_sweep_path};
 use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
 
 /// `marus plan --rgb RGB.png --depth DEPTH.png --ir IR.png --intrinsics CAMERA.json --output PLAN.json [--step MM]`
 #[derive(clap::Args, Debug)]
-pub struct Args {
+pub struct PlanArgs {
     /// Colour image (8-bit RGB PNG).
     #[arg(long)]
     pub rgb: PathBuf,
@@ -125,7 +125,7 @@ fn pose_json(pose: &Isometry3<f64>) -> PoseJson {
     }
 }
 
-fn explain(error: VisionError, args: &Args) -> anyhow::Error {
+fn explain(error: VisionError, args: &PlanArgs) -> anyhow::Error {
     match error {
         VisionError::TooFewMarkers { .. } => {
             anyhow::anyhow!("{}: {error}", args.ir.display())
@@ -135,7 +135,7 @@ fn explain(error: VisionError, args: &Args) -> anyhow::Error {
     }
 }
 
-pub fn run(args: &Args) -> anyhow::Result<()> {
+pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     let camera = CameraIntrinsics::from_json_file(&args.intrinsics)?;
     let mut planning = PlanningParams::default();
     if let Some(step) = args.step {
@@ -146,7 +146,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     }
     let frame = RgbdFrame::load(&args.rgb, &args.depth, &args.ir, (camera.width, camera.height))?;
     let params = VisionParams::default();
-    let path: SweepPath = extract_sweep_path(&frame, &camera, &params).map_err(|e| explain(e, args))?;
+    let path: DetectedPath = extract_sweep_path(&frame, &camera, &params).map_err(|e| explain(e, args))?;
     let started = std::time::Instant::now();
     let normals: Vec<Vector3<f64>> = path.normals_camera.iter().map(|n| n.into_inner()).collect();
     let plan = plan_sweep(&path.trajectory_camera_mm, &normals, &planning).with_context(|| {

@@ -20,7 +20,7 @@ use marus_pipeline::registration::{
 
 /// `marus register --input MARKERS.json --output RESULT.json`
 #[derive(clap::Args, Debug)]
-pub struct Args {
+pub struct RegisterArgs {
     /// `{"before_mm": [[x,y,z],...], "after_mm": [[x,y,z],...]}`
     #[arg(long)]
     pub input: PathBuf,
@@ -35,7 +35,7 @@ pub struct Args {
 /// Frames averaged per position: more than this is not a plausible still window.
 const MAX_FRAMES_AVERAGED: usize = 100_000;
 
-pub fn run(args: &Args) -> anyhow::Result<()> {
+pub fn run(args: &RegisterArgs) -> anyhow::Result<()> {
     let text = std::fs::read_to_string(&args.input)
         .with_context(|| format!("cannot read the marker file {}", args.input.display()))?;
     let file: MarkersFile = serde_json::from_str(&text)

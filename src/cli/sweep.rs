@@ -203,7 +203,7 @@ fn print_summary(
     }
     let t = &report.trajectory_error_mm;
     // Without a ground truth (real devices, replay) there is nothing to measure the path against.
-    let mean_sd = |m: &marus::report::metrics::MeanSd| {
+    let mean_sd = |m: &marus::report::metrics::ErrorSummary| {
         if m.n == 0 {
             "- (no ground truth)".to_string()
         } else {

@@ -33,7 +33,7 @@ use marus_pipeline::monitor::{
 };
 use marus_pipeline::planning::{SweepPlan, plan_sweep};
 use marus_pipeline::registration::Decision;
-use marus_pipeline::vision::{self, SweepPath as VisionPath};
+use marus_pipeline::vision::{self, DetectedPath};
 use nalgebra::{Isometry3, Matrix4, Point3, Translation3, Vector3};
 
 use super::config::ControllerConfig;
@@ -83,12 +83,13 @@ pub enum Command {
         reference_from_segment: Isometry3<f64>,
     },
     /// Write a frame to the recording (every frame, compounded or not).
-    Record(Box<RecordedFrame>),
+    Record(Box<FrameRecord>),
 }
 
-/// One B-mode frame as recorded, with everything needed to redo the compounding offline.
+/// What the controller hands the recorder for one B-mode frame: everything needed to redo the
+/// compounding offline (the recording reader gives it back as `marus_drivers::replay::RecordedFrame`).
 #[derive(Debug, Clone)]
-pub struct RecordedFrame {
+pub struct FrameRecord {
     /// The frame as the source delivered it.
     pub frame: Stamped<UltrasoundFrame>,
     /// The robot's probe pose at the frame's time, if it could be placed.
@@ -200,7 +201,7 @@ pub struct MotionRecord {
 #[derive(Debug, Clone, Default)]
 pub struct SweepLog {
     /// The vision result the sweep was planned from (camera frame).
-    pub vision: Option<VisionPath>,
+    pub vision: Option<DetectedPath>,
     /// The planned sweep (camera frame).
     pub plan: Option<SweepPlan>,
     /// The camera frame the sweep was planned from.
@@ -1183,7 +1184,7 @@ impl SweepController {
                 None => self.log.frames_skipped.push((reason, 1)),
             }
         }
-        out.push(Command::Record(Box::new(RecordedFrame {
+        out.push(Command::Record(Box::new(FrameRecord {
             frame,
             base_from_probe,
             segment,

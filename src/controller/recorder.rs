@@ -21,7 +21,7 @@ use marus_engine::io::{IoError, NamedTransform, Sequence, SequenceFrame, ToolSta
 use nalgebra::Matrix4;
 use serde::{Deserialize, Serialize};
 
-use super::machine::{RecordedFrame, SkipReason};
+use super::machine::{FrameRecord, SkipReason};
 
 /// Why recording failed.
 #[derive(Debug, thiserror::Error)]
@@ -160,7 +160,7 @@ impl Recorder {
     }
 
     /// Appends one frame to the journal (flushed) and to the in-memory sequence.
-    pub fn record(&mut self, recorded: &RecordedFrame) -> Result<(), RecordError> {
+    pub fn record(&mut self, recorded: &FrameRecord) -> Result<(), RecordError> {
         let image = &recorded.frame.value.image;
         let index = self.frames();
         let sequence = self

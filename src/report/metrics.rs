@@ -7,7 +7,7 @@ use serde::Serialize;
 
 /// Mean and standard deviation of a set of errors, mm.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
-pub struct MeanSd {
+pub struct ErrorSummary {
     /// Mean, mm.
     pub mean: f64,
     /// Standard deviation, mm.
@@ -18,7 +18,7 @@ pub struct MeanSd {
     pub n: usize,
 }
 
-impl MeanSd {
+impl ErrorSummary {
     /// Statistics of `values` (zeros when empty).
     pub fn of(values: &[f64]) -> Self {
         if values.is_empty() {
@@ -452,7 +452,7 @@ mod tests {
         let line = [Point3::new(0.0, 0.0, 0.0), Point3::new(10.0, 0.0, 0.0)];
         let d = tangential_distance_to_polyline(&Point3::new(5.0, 2.0, 7.0), &line, &Vector3::z());
         assert!((d - 2.0).abs() < 1e-12);
-        let stats = MeanSd::of(&[1.0, 3.0]);
+        let stats = ErrorSummary::of(&[1.0, 3.0]);
         assert!(
             (stats.mean - 2.0).abs() < 1e-12
                 && (stats.sd - 1.0).abs() < 1e-12

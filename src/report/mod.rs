@@ -25,7 +25,7 @@ use crate::controller::SweepController;
 use crate::controller::machine::{HaltCause, Phase, SkipReason};
 use crate::controller::runner::{RunOptions, RunResult};
 use metrics::{
-    Imaged, MeanSd, VesselMeasurement, VesselSearch, measure_vessel, tangential_distance_to_polyline,
+    ErrorSummary, Imaged, VesselMeasurement, VesselSearch, measure_vessel, tangential_distance_to_polyline,
 };
 
 /// The ground truth of a simulated sweep.
@@ -78,9 +78,9 @@ pub struct MotionReport {
 #[derive(Debug, Clone, Serialize, Default)]
 pub struct TrajectoryErrors {
     /// Planned path (camera -> base through the calibration) vs the true line, in the surface plane.
-    pub computed: MeanSd,
+    pub computed: ErrorSummary,
     /// Measured probe positions while imaging vs the true line where it was at that time.
-    pub executed: MeanSd,
+    pub executed: ErrorSummary,
 }
 
 /// How well the vessel shows in the volumes.
@@ -274,7 +274,7 @@ pub fn build(
                     )
                 })
                 .collect();
-            trajectory.computed = MeanSd::of(&computed);
+            trajectory.computed = ErrorSummary::of(&computed);
         }
         let executed: Vec<f64> = log
             .executed
@@ -286,7 +286,7 @@ pub fn build(
                 tangential_distance_to_polyline(&p, &line_object, &nalgebra::Vector3::z())
             })
             .collect();
-        trajectory.executed = MeanSd::of(&executed);
+        trajectory.executed = ErrorSummary::of(&executed);
     }
 
     let mut vessel = VesselErrors::default();

@@ -32,7 +32,7 @@ pub enum SessionError {
     Calibration(String),
     /// The configuration cannot be used.
     #[error(transparent)]
-    Config(#[from] super::system::ConfigError),
+    Config(#[from] super::system::SystemConfigError),
     /// A device could not be opened or connected.
     #[error("{role}: {message}")]
     Device {

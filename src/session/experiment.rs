@@ -310,11 +310,11 @@ pub struct Trial {
 
 impl Trial {
     /// The errors of a method.
-    pub fn method(&self, method: Method) -> Option<&MethodErrors> {
+    pub fn method(&self, method: ScoredMethod) -> Option<&MethodErrors> {
         match method {
-            Method::PaperSingleFrame => self.paper_single_frame.as_ref(),
-            Method::PaperAveraged => self.paper_averaged.as_ref(),
-            Method::Ours => self.ours.as_ref(),
+            ScoredMethod::PaperSingleFrame => self.paper_single_frame.as_ref(),
+            ScoredMethod::PaperAveraged => self.paper_averaged.as_ref(),
+            ScoredMethod::Ours => self.ours.as_ref(),
         }
     }
 }
@@ -322,7 +322,7 @@ impl Trial {
 /// The three scored methods.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub enum Method {
+pub enum ScoredMethod {
     /// The paper's Eq. 6 on one frame before and one after.
     PaperSingleFrame,
     /// The paper's Eq. 6 on window means.
@@ -331,7 +331,7 @@ pub enum Method {
     Ours,
 }
 
-impl Method {
+impl ScoredMethod {
     /// All, in table order.
     pub const ALL: [Self; 3] = [Self::PaperSingleFrame, Self::PaperAveraged, Self::Ours];
 
@@ -413,11 +413,11 @@ pub struct GroupSummary {
 
 impl GroupSummary {
     /// The summary of a method.
-    pub fn method(&self, method: Method) -> Option<&MethodSummary> {
+    pub fn method(&self, method: ScoredMethod) -> Option<&MethodSummary> {
         match method {
-            Method::PaperSingleFrame => self.paper_single_frame.as_ref(),
-            Method::PaperAveraged => self.paper_averaged.as_ref(),
-            Method::Ours => self.ours.as_ref(),
+            ScoredMethod::PaperSingleFrame => self.paper_single_frame.as_ref(),
+            ScoredMethod::PaperAveraged => self.paper_averaged.as_ref(),
+            ScoredMethod::Ours => self.ours.as_ref(),
         }
     }
 }
@@ -426,7 +426,7 @@ impl GroupSummary {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SetComparison {
     /// The method.
-    pub method: Method,
+    pub method: ScoredMethod,
     /// Welch's t-test of the translation set's `e_mc` against the rotation set's.
     pub welch: Option<WelchTest>,
 }
@@ -1073,7 +1073,7 @@ pub fn run_trial(
 // Summary, table, files
 
 fn group_summary(kind: MotionKind, magnitude: Option<f64>, trials: &[&Trial]) -> GroupSummary {
-    let scored = |method: Method| MethodSummary::of(trials.iter().filter_map(|t| t.method(method)));
+    let scored = |method: ScoredMethod| MethodSummary::of(trials.iter().filter_map(|t| t.method(method)));
     let latencies: Vec<f64> = trials.iter().filter_map(|t| t.detection_latency_ms).collect();
     GroupSummary {
         kind,
@@ -1085,9 +1085,9 @@ fn group_summary(kind: MotionKind, magnitude: Option<f64>, trials: &[&Trial]) ->
             .filter(|t| t.ours.is_some_and(|o| o.decision == Decision::Resume))
             .count(),
         detection_latency_ms: MeanSd::of(&latencies),
-        paper_single_frame: scored(Method::PaperSingleFrame),
-        paper_averaged: scored(Method::PaperAveraged),
-        ours: scored(Method::Ours),
+        paper_single_frame: scored(ScoredMethod::PaperSingleFrame),
+        paper_averaged: scored(ScoredMethod::PaperAveraged),
+        ours: scored(ScoredMethod::Ours),
     }
 }
 
@@ -1109,14 +1109,14 @@ pub fn summarise(trials: &[Trial], options: &MotionExperimentOptions) -> Summary
         }
         groups.push(group_summary(kind, None, &set));
     }
-    let e_mc_of = |kind: MotionKind, method: Method| -> Vec<f64> {
+    let e_mc_of = |kind: MotionKind, method: ScoredMethod| -> Vec<f64> {
         trials
             .iter()
             .filter(|t| t.kind == kind)
             .filter_map(|t| t.method(method).map(|m| m.e_mc_mm))
             .collect()
     };
-    let set_comparison = Method::ALL
+    let set_comparison = ScoredMethod::ALL
         .iter()
         .map(|&method| SetComparison {
             method,
@@ -1171,7 +1171,7 @@ pub fn markdown_tables(experiment: &MotionExperiment) -> String {
         "### e_mc (the paper's measure, Eq. 6), mm: mean ± sd and the fraction below 4 mm\n"
     );
     let _ = write!(out, "| set | paper (reported) | trials | detected | resumed |");
-    for method in Method::ALL {
+    for method in ScoredMethod::ALL {
         let _ = write!(out, " {} | < 4 mm |", method.label());
     }
     let _ = writeln!(out);
@@ -1196,7 +1196,7 @@ pub fn markdown_tables(experiment: &MotionExperiment) -> String {
             group.detected,
             group.resumed
         );
-        for method in Method::ALL {
+        for method in ScoredMethod::ALL {
             match group.method(method) {
                 Some(m) => {
                     let _ = write!(
@@ -1241,7 +1241,7 @@ pub fn markdown_tables(experiment: &MotionExperiment) -> String {
          largest point error of any trial), at the paper's check marker, and of the estimated motion\n"
     );
     let _ = write!(out, "| set |");
-    for method in Method::ALL {
+    for method in ScoredMethod::ALL {
         let _ = write!(out, " {}: path RMS | path max |", method.label());
     }
     let _ = writeln!(
@@ -1251,7 +1251,7 @@ pub fn markdown_tables(experiment: &MotionExperiment) -> String {
     let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|");
     for group in &summary.groups {
         let _ = write!(out, "| {} |", group_label(group));
-        for method in Method::ALL {
+        for method in ScoredMethod::ALL {
             match group.method(method) {
                 Some(m) => {
                     let _ = write!(

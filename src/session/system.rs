@@ -50,7 +50,7 @@ use crate::controller::{ControllerConfig, SweepController};
 
 /// Why a `SYSTEM.toml` cannot be used.
 #[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
+pub enum SystemConfigError {
     /// The file could not be read.
     #[error("{path}: {source}")]
     Read {
@@ -584,8 +584,8 @@ fn parse_message(error: &toml::de::Error, text: &str) -> String {
 
 impl SystemConfig {
     /// Reads and checks `path`.
-    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+    pub fn from_file(path: &Path) -> Result<Self, SystemConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| SystemConfigError::Read {
             path: path.to_path_buf(),
             source,
         })?;
@@ -593,8 +593,8 @@ impl SystemConfig {
     }
 
     /// Parses and checks `text` (`path` is used in messages).
-    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let config: Self = toml::from_str(text).map_err(|e| ConfigError::Parse {
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, SystemConfigError> {
+        let config: Self = toml::from_str(text).map_err(|e| SystemConfigError::Parse {
             path: path.to_path_buf(),
             message: parse_message(&e, text),
         })?;
@@ -689,8 +689,8 @@ impl SystemConfig {
     }
 
     /// Checks every value; the error names the first bad key.
-    pub fn validate(&self, path: &Path) -> Result<(), ConfigError> {
-        let invalid = |key: String, problem: String| ConfigError::Invalid {
+    pub fn validate(&self, path: &Path) -> Result<(), SystemConfigError> {
+        let invalid = |key: String, problem: String| SystemConfigError::Invalid {
             path: path.to_path_buf(),
             key,
             problem,
@@ -835,8 +835,8 @@ impl SystemConfig {
         self.validate_devices(path)
     }
 
-    fn validate_devices(&self, path: &Path) -> Result<(), ConfigError> {
-        let invalid = |key: String, problem: String| ConfigError::Invalid {
+    fn validate_devices(&self, path: &Path) -> Result<(), SystemConfigError> {
+        let invalid = |key: String, problem: String| SystemConfigError::Invalid {
             path: path.to_path_buf(),
             key,
             problem,
@@ -998,9 +998,13 @@ impl SystemConfig {
     }
 
     /// `base_from_camera` and `object_from_base`; `dir` resolves `base_from_camera_file`.
-    fn calibration(&self, path: &Path, dir: &Path) -> Result<(Isometry3<f64>, Isometry3<f64>), ConfigError> {
+    fn calibration(
+        &self,
+        path: &Path,
+        dir: &Path,
+    ) -> Result<(Isometry3<f64>, Isometry3<f64>), SystemConfigError> {
         let c = &self.calibration;
-        let invalid = |key: &str, problem: String| ConfigError::Invalid {
+        let invalid = |key: &str, problem: String| SystemConfigError::Invalid {
             path: path.to_path_buf(),
             key: key.into(),
             problem,
@@ -1247,7 +1251,7 @@ impl SystemConfig {
 }
 
 fn sim_mixed(path: &Path) -> SessionError {
-    SessionError::Config(ConfigError::Invalid {
+    SessionError::Config(SystemConfigError::Invalid {
         path: path.to_path_buf(),
         key: "robot.driver".into(),
         problem: "and the other roles: `sim` plays every role or none".into(),
@@ -1277,7 +1281,7 @@ impl SystemConfig {
         _limits: SafetyLimits,
         _clock: Arc<dyn Clock>,
     ) -> Result<Box<dyn RobotArm>, SessionError> {
-        Err(SessionError::Config(ConfigError::NeedsRos {
+        Err(SessionError::Config(SystemConfigError::NeedsRos {
             path: path.to_path_buf(),
             role: "robot",
             driver: "ros_iiwa",
@@ -1307,7 +1311,7 @@ impl SystemConfig {
         _config: RosKinectConfig,
         _clock: Arc<dyn Clock>,
     ) -> Result<Box<dyn RgbdCamera>, SessionError> {
-        Err(SessionError::Config(ConfigError::NeedsRos {
+        Err(SessionError::Config(SystemConfigError::NeedsRos {
             path: path.to_path_buf(),
             role,
             driver: "ros_kinect",
@@ -1412,7 +1416,7 @@ pub fn run_system(
             _ => false,
         };
         if same {
-            return Err(SessionError::Config(ConfigError::Invalid {
+            return Err(SessionError::Config(SystemConfigError::Invalid {
                 path: config_path.to_path_buf(),
                 key: "replay.folder".into(),
                 problem: format!(
@@ -1492,7 +1496,7 @@ fn run_sim(
 mod tests {
     use super::*;
 
-    fn parse(text: &str) -> Result<SystemConfig, ConfigError> {
+    fn parse(text: &str) -> Result<SystemConfig, SystemConfigError> {
         SystemConfig::from_toml_str(text, Path::new("SYSTEM.toml"))
     }
 

@@ -8,7 +8,7 @@ use super::config::{
 };
 use crate::geometry::VolumeGeometry;
 use crate::io::{
-    CompoundingMode, HoleFillingElement as PlusHoleFilling, HoleFillingType, Interpolation, Optimization,
+    CompoundingMode, HoleFillingType, Interpolation, Optimization, PlusHoleFillingElement,
     PlusReconstructionConfig,
 };
 
@@ -80,7 +80,7 @@ impl CompoundConfig {
     }
 }
 
-fn hole_filling_element(e: &PlusHoleFilling) -> Result<HoleFillingElement, ConfigError> {
+fn hole_filling_element(e: &PlusHoleFillingElement) -> Result<HoleFillingElement, ConfigError> {
     let size = u32::try_from(e.size).map_err(|_| ConfigError::Invalid {
         name: "Size",
         problem: format!("must be positive, got {}", e.size),

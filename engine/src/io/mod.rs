@@ -60,8 +60,8 @@ pub use frames::{frames_from_sequence, repository_from_config};
 pub use nrrd::parse_nrrd_sequence_from_bytes;
 pub use orientation::{UsImageOrientation, UsImageType};
 pub use plus_config::{
-    CompoundingMode, CompoundingModeSource, ConfigTransform, HoleFillingElement, HoleFillingType,
-    Interpolation, Optimization, PlusConfig, PlusReconstructionConfig, UnrecognizedValue,
+    CompoundingMode, CompoundingModeSource, ConfigTransform, HoleFillingType, Interpolation, Optimization,
+    PlusConfig, PlusHoleFillingElement, PlusReconstructionConfig, UnrecognizedValue,
     parse_plus_config_from_bytes, read_plus_config, read_plus_config_with_limits,
 };
 pub use sequence::{

@@ -124,7 +124,7 @@ pub enum HoleFillingType {
 
 /// One `HoleFillingElement`, with `vtkIGSIOFillHolesInVolume`'s defaults for what its type does not read.
 #[derive(Debug, Clone, PartialEq)]
-pub struct HoleFillingElement {
+pub struct PlusHoleFillingElement {
     /// The kernel.
     pub kind: HoleFillingType,
     /// `Size` (`GAUSSIAN*`, `DISTANCE_WEIGHT_INVERSE`, `NEAREST_NEIGHBOR`; default 3).
@@ -195,7 +195,7 @@ pub struct PlusReconstructionConfig {
     /// `FillHoles` (`ON`/`OFF`, default OFF).
     pub fill_holes: bool,
     /// `HoleFilling/HoleFillingElement`s, in order (read only when `fill_holes`, as PLUS does).
-    pub hole_filling: Vec<HoleFillingElement>,
+    pub hole_filling: Vec<PlusHoleFillingElement>,
     /// `PixelRejectionThreshold` (rejection disabled when absent).
     pub pixel_rejection_threshold: Option<f64>,
     /// `SkipInterval` (at least 1: PLUS resets smaller values to 1 with a warning).
@@ -855,7 +855,7 @@ fn read_hole_filling(
     path: &Path,
     warnings: &mut Vec<String>,
     unrecognized: &mut Vec<UnrecognizedValue>,
-) -> Result<Vec<HoleFillingElement>, IoError> {
+) -> Result<Vec<PlusHoleFillingElement>, IoError> {
     let mut out = Vec::new();
     for (index, e) in hf
         .children
@@ -888,7 +888,7 @@ fn read_hole_filling(
             });
             HoleFillingType::NearestNeighbor
         });
-        let mut element = HoleFillingElement {
+        let mut element = PlusHoleFillingElement {
             kind,
             size: 3,
             stdev: 0.0,
