@@ -16,6 +16,9 @@ use std::fs::{self, File, OpenOptions};
 use std::io::{BufRead, BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
+use marus_drivers::replay::recording::names::{
+    COMPOUNDED, CONTACT_FORCE_N, IMAGE_TO_PROBE, IMAGE_TO_REFERENCE, PROBE_TO_BASE, SEGMENT_ID, SKIP_REASON,
+};
 use marus_engine::GrayImage;
 use marus_engine::io::{IoError, NamedTransform, Sequence, SequenceFrame, ToolStatus, write_sequence};
 use nalgebra::Matrix4;
@@ -245,27 +248,27 @@ fn sequence_frame(entry: &JournalEntry, image: GrayImage) -> SequenceFrame {
     let probe = entry.base_from_probe.as_ref().map(from_row_major);
     let mut frame = SequenceFrame::new(Some(image), Some(entry.timestamp_s))
         .with_transform(transform(
-            "ImageToReference",
+            IMAGE_TO_REFERENCE,
             reference.unwrap_or_else(Matrix4::identity),
             entry.compounded && reference.is_some(),
         ))
         .with_transform(transform(
-            "ProbeToBase",
+            PROBE_TO_BASE,
             probe.unwrap_or_else(Matrix4::identity),
             probe.is_some(),
         ))
         .with_transform(transform(
-            "ImageToProbe",
+            IMAGE_TO_PROBE,
             from_row_major(&entry.probe_from_image),
             true,
         ))
-        .with_field("SegmentId", &entry.segment.to_string())
-        .with_field("Compounded", if entry.compounded { "1" } else { "0" });
+        .with_field(SEGMENT_ID, &entry.segment.to_string())
+        .with_field(COMPOUNDED, if entry.compounded { "1" } else { "0" });
     if let Some(reason) = &entry.skip_reason {
-        frame = frame.with_field("SkipReason", reason);
+        frame = frame.with_field(SKIP_REASON, reason);
     }
     if let Some(force) = entry.contact_force_n {
-        frame = frame.with_field("ContactForceN", &format!("{force:.3}"));
+        frame = frame.with_field(CONTACT_FORCE_N, &format!("{force:.3}"));
     }
     frame
 }

@@ -11,12 +11,36 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use self::names::{
+    COMPOUNDED, CONTACT_FORCE_N, IMAGE_TO_PROBE, IMAGE_TO_REFERENCE, PROBE_TO_BASE, SEGMENT_ID, SKIP_REASON,
+};
+
 use marus_engine::GrayImage;
 use marus_engine::io::{ReadLimits, Sequence, read_sequence};
 use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion};
 
 use super::{ReplayError, ReplayTimeline, TimedQueue};
 use crate::device::{Clock, DeviceError, Stamped, UltrasoundFrame, UltrasoundSource};
+
+/// The per-frame names of a sweep recording, shared by its writer (the sweep recorder) and this
+/// reader: PLUS transform names (stored as `<name>Transform` and `<name>TransformStatus`) and field
+/// names.
+pub mod names {
+    /// The corrected pose in the object frame at the start.
+    pub const IMAGE_TO_REFERENCE: &str = "ImageToReference";
+    /// The raw robot pose `base_from_probe` at the frame's time.
+    pub const PROBE_TO_BASE: &str = "ProbeToBase";
+    /// The probe calibration `probe_from_image`.
+    pub const IMAGE_TO_PROBE: &str = "ImageToProbe";
+    /// The sweep segment (a decimal number).
+    pub const SEGMENT_ID: &str = "SegmentId";
+    /// Whether the frame was compounded (`0` or `1`).
+    pub const COMPOUNDED: &str = "Compounded";
+    /// Why it was not compounded.
+    pub const SKIP_REASON: &str = "SkipReason";
+    /// Measured contact force, N.
+    pub const CONTACT_FORCE_N: &str = "ContactForceN";
+}
 
 /// One frame of a recording.
 #[derive(Debug, Clone, PartialEq)]
@@ -92,11 +116,11 @@ impl Recording {
                 .clone()
                 .ok_or_else(|| bad("ImageStatus", "is not OK: the frame has no image".into()))?;
             let probe_from_image = frame
-                .transform("ImageToProbe")
+                .transform(IMAGE_TO_PROBE)
                 .filter(|t| t.is_valid())
                 .map(|t| t.matrix)
                 .ok_or_else(|| bad("ImageToProbeTransform", "is missing or not OK".into()))?;
-            let base_from_probe = match frame.transform("ProbeToBase").filter(|t| t.is_valid()) {
+            let base_from_probe = match frame.transform(PROBE_TO_BASE).filter(|t| t.is_valid()) {
                 Some(t) => Some(
                     rigid_from_matrix(&t.matrix)
                         .ok_or_else(|| bad("ProbeToBaseTransform", "is not a rigid transform".into()))?,
@@ -104,28 +128,28 @@ impl Recording {
                 None => None,
             };
             let reference_from_image = frame
-                .transform("ImageToReference")
+                .transform(IMAGE_TO_REFERENCE)
                 .filter(|t| t.is_valid())
                 .map(|t| t.matrix);
-            let segment = match frame.field("SegmentId") {
+            let segment = match frame.field(SEGMENT_ID) {
                 Some(text) => text
                     .trim()
                     .parse::<u32>()
-                    .map_err(|_| bad("SegmentId", format!("{text:?} is not a segment number")))?,
+                    .map_err(|_| bad(SEGMENT_ID, format!("{text:?} is not a segment number")))?,
                 None => 0,
             };
-            let compounded = match frame.field("Compounded").map(str::trim) {
+            let compounded = match frame.field(COMPOUNDED).map(str::trim) {
                 None | Some("0") => false,
                 Some("1") => true,
-                Some(other) => return Err(bad("Compounded", format!("{other:?} is not 0 or 1"))),
+                Some(other) => return Err(bad(COMPOUNDED, format!("{other:?} is not 0 or 1"))),
             };
-            let contact_force_n = match frame.field("ContactForceN") {
+            let contact_force_n = match frame.field(CONTACT_FORCE_N) {
                 Some(text) => Some(
                     text.trim()
                         .parse::<f64>()
                         .ok()
                         .filter(|f| f.is_finite())
-                        .ok_or_else(|| bad("ContactForceN", format!("{text:?} is not a force")))?,
+                        .ok_or_else(|| bad(CONTACT_FORCE_N, format!("{text:?} is not a force")))?,
                 ),
                 None => None,
             };
@@ -137,7 +161,7 @@ impl Recording {
                 reference_from_image,
                 segment,
                 compounded,
-                skip_reason: frame.field("SkipReason").map(str::to_string),
+                skip_reason: frame.field(SKIP_REASON).map(str::to_string),
                 contact_force_n,
             });
         }

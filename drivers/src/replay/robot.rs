@@ -589,19 +589,25 @@ mod tests {
 
     #[test]
     fn without_a_log_the_recordings_poses_are_replayed_and_the_mode_follows_the_commands() {
+        use crate::replay::recording::names;
         let mut sequence = Sequence::new([4, 3]);
         let image = GrayImage::filled(4, 3, 7).expect("image");
         for i in 0..3 {
             let pose = Isometry3::translation(600.0 + f64::from(i), 0.0, 150.0);
             let frame = SequenceFrame::new(Some(image.clone()), Some(0.02 * f64::from(i)))
                 .with_transform(
-                    NamedTransform::new("ImageToProbe", nalgebra::Matrix4::identity(), ToolStatus::Ok)
-                        .expect("name"),
+                    NamedTransform::new(
+                        names::IMAGE_TO_PROBE,
+                        nalgebra::Matrix4::identity(),
+                        ToolStatus::Ok,
+                    )
+                    .expect("name"),
                 )
                 .with_transform(
-                    NamedTransform::new("ProbeToBase", pose.to_homogeneous(), ToolStatus::Ok).expect("name"),
+                    NamedTransform::new(names::PROBE_TO_BASE, pose.to_homogeneous(), ToolStatus::Ok)
+                        .expect("name"),
                 )
-                .with_field("ContactForceN", "4.500");
+                .with_field(names::CONTACT_FORCE_N, "4.500");
             sequence.frames.push(frame);
         }
         let recording =
