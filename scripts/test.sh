@@ -12,9 +12,10 @@ export CARGO_TERM_COLOR=${CARGO_TERM_COLOR:-never}
 [ -z "${XDG_RUNTIME_DIR:-}" ] && export NODEVICE_SELECT=${NODEVICE_SELECT:-1}
 step() { printf '\n==> %s\n' "$*"; }
 
-step "cargo fmt --check; every public type name once"
+step "cargo fmt --check; every public type name once; the documents' paths exist"
 cargo fmt --all --check
 python3 scripts/check-public-names.py
+python3 scripts/check-doc-paths.py
 
 # Clippy lints the workspace's crates while they are compiled for the tests: clippy-driver as the
 # workspace's compiler wrapper is what `cargo clippy` itself runs, there on a `cargo check`, which would
