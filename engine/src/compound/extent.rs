@@ -44,15 +44,7 @@ pub fn plus_auto_geometry_of(
         .into_iter()
         .filter(|f| f.valid && pose_is_usable(&f.reference_from_image))
     {
-        let (w, h) = (f64::from(frame.width), f64::from(frame.height));
-        let (mut min_x, mut max_x, mut min_y, mut max_y) = (0.0, w - 1.0, 0.0, h - 1.0);
-        if let Some((origin, size)) = clip {
-            min_x = f64::max(min_x, f64::from(origin[0]));
-            max_x = f64::min(max_x, f64::from(origin[0] + size[0]));
-            min_y = f64::max(min_y, f64::from(origin[1]));
-            max_y = f64::min(max_y, f64::from(origin[1] + size[1]));
-        }
-        for (x, y) in [(min_x, min_y), (min_x, max_y), (max_x, min_y), (max_x, max_y)] {
+        for (x, y) in clip_corners(frame.width, frame.height, clip) {
             let p = frame.reference_from_image * Vector4::new(x, y, 0.0, 1.0);
             for axis in 0..3 {
                 lo[axis] = lo[axis].min(p[axis]);
@@ -92,4 +84,18 @@ pub fn plus_auto_geometry_of(
         dims[axis] = extent as u32 + 1;
     }
     Ok(VolumeGeometry::new(lo, spacing, dims)?)
+}
+
+/// The pixel coordinates of the corners of a `width` x `height` frame's clip rectangle (the whole frame
+/// without one), as PLUS bounds a frame: the rectangle's far edge is `origin + size`, within the frame.
+pub(crate) fn clip_corners(width: u32, height: u32, clip: Option<([i32; 2], [i32; 2])>) -> [(f64, f64); 4] {
+    let (w, h) = (f64::from(width), f64::from(height));
+    let (mut min_x, mut max_x, mut min_y, mut max_y) = (0.0, w - 1.0, 0.0, h - 1.0);
+    if let Some((origin, size)) = clip {
+        min_x = f64::max(min_x, f64::from(origin[0]));
+        max_x = f64::min(max_x, f64::from(origin[0] + size[0]));
+        min_y = f64::max(min_y, f64::from(origin[1]));
+        max_y = f64::min(max_y, f64::from(origin[1] + size[1]));
+    }
+    [(min_x, min_y), (min_x, max_y), (max_x, min_y), (max_x, max_y)]
 }

@@ -15,8 +15,8 @@
 
 use nalgebra::Vector4;
 
-use super::extent::plus_auto_geometry;
-use super::job::{CompoundJob, CompoundResult, CompoundTimings, GeometrySpec, compound_job};
+use super::extent::{clip_corners, plus_auto_geometry_of};
+use super::job::{CompoundJob, CompoundResult, CompoundTimings, FramePlacement, GeometrySpec, compound_job};
 use super::{CompoundConfig, CompoundError, Compounder, CompounderOptions};
 use crate::frame::TrackedFrame;
 use crate::geometry::VolumeGeometry;
@@ -110,8 +110,8 @@ impl GrowingVolume {
                         c.add_frame(frame)?;
                     }
                 } else if frame.valid && frame.pose_is_usable() {
-                    let frames: Vec<TrackedFrame> = self.frames.iter().map(|(f, _)| f.clone()).collect();
-                    let tight = plus_auto_geometry(&frames, *spacing_mm, self.clip(), false)?;
+                    let placements = self.frames.iter().map(|(f, _)| FramePlacement::of(f));
+                    let tight = plus_auto_geometry_of(placements, *spacing_mm, self.clip(), false)?;
                     self.working = Some(self.rebuilt(padded(&tight)?)?);
                     self.rebuilds += 1;
                 }
@@ -136,17 +136,11 @@ impl GrowingVolume {
                 };
                 let started = std::time::Instant::now();
                 let volume = c.snapshot()?;
-                Ok(CompoundResult {
-                    volume,
-                    accumulation: None,
-                    stats: c.stats().clone(),
-                    frames_skipped_by_interval: skipped,
-                    backend: c.backend_info().clone(),
-                    timings: CompoundTimings {
-                        fill_s: started.elapsed().as_secs_f64(),
-                        ..CompoundTimings::default()
-                    },
-                })
+                let timings = CompoundTimings {
+                    fill_s: started.elapsed().as_secs_f64(),
+                    ..CompoundTimings::default()
+                };
+                Ok(CompoundResult::of(&c, volume, None, skipped, timings))
             }
             GeometrySpec::Auto { .. } => {
                 // The working compounder's memory is given back before the final one is allocated.
@@ -161,24 +155,13 @@ impl GrowingVolume {
 
 /// Whether the frame's clip-rectangle corners fall inside `g`.
 fn frame_inside(g: &VolumeGeometry, frame: &TrackedFrame, clip: Option<([i32; 2], [i32; 2])>) -> bool {
-    let (w, h) = (
-        f64::from(frame.image.width()) - 1.0,
-        f64::from(frame.image.height()) - 1.0,
-    );
-    let (x0, x1, y0, y1) = match clip {
-        Some((o, s)) => (
-            f64::from(o[0]).max(0.0),
-            f64::from(o[0] + s[0]).min(w),
-            f64::from(o[1]).max(0.0),
-            f64::from(o[1] + s[1]).min(h),
-        ),
-        None => (0.0, w, 0.0, h),
-    };
     let volume_from_image = g.volume_from_reference() * frame.reference_from_image;
-    [(x0, y0), (x0, y1), (x1, y0), (x1, y1)].iter().all(|&(x, y)| {
-        let p = volume_from_image * Vector4::new(x, y, 0.0, 1.0);
-        (0..3).all(|a| p[a] >= 0.0 && p[a] <= f64::from(g.dims[a] - 1))
-    })
+    clip_corners(frame.image.width(), frame.image.height(), clip)
+        .iter()
+        .all(|&(x, y)| {
+            let p = volume_from_image * Vector4::new(x, y, 0.0, 1.0);
+            (0..3).all(|a| p[a] >= 0.0 && p[a] <= f64::from(g.dims[a] - 1))
+        })
 }
 
 /// `tight` grown on every side by [`WORKING_PADDING`] of its extent (at least

@@ -150,6 +150,26 @@ pub struct CompoundResult {
     pub timings: CompoundTimings,
 }
 
+impl CompoundResult {
+    /// The result of `compounder`, whose snapshot `volume` is.
+    pub(super) fn of(
+        compounder: &Compounder,
+        volume: Volume,
+        accumulation: Option<Vec<u16>>,
+        frames_skipped_by_interval: u64,
+        timings: CompoundTimings,
+    ) -> Self {
+        Self {
+            volume,
+            accumulation,
+            stats: compounder.stats().clone(),
+            frames_skipped_by_interval,
+            backend: compounder.backend_info().clone(),
+            timings,
+        }
+    }
+}
+
 /// Runs a job (see the module docs). `progress` is called with (frames done, frames total) as batches
 /// complete, and once at the end.
 pub fn compound_job<S: FrameSource + ?Sized>(
@@ -196,18 +216,18 @@ pub fn compound_job<S: FrameSource + ?Sized>(
     let done = Instant::now();
     progress(total, total);
     let accumulation = job.accumulation.then(|| compounder.accumulation()).transpose()?;
-    Ok(CompoundResult {
+    let timings = CompoundTimings {
+        setup_s: (inserting - started).as_secs_f64(),
+        insert_s: (filling - inserting).as_secs_f64(),
+        fill_s: (done - filling).as_secs_f64(),
+    };
+    Ok(CompoundResult::of(
+        &compounder,
         volume,
         accumulation,
-        stats: compounder.stats().clone(),
-        frames_skipped_by_interval: skipped_by_interval,
-        backend: compounder.backend_info().clone(),
-        timings: CompoundTimings {
-            setup_s: (inserting - started).as_secs_f64(),
-            insert_s: (filling - inserting).as_secs_f64(),
-            fill_s: (done - filling).as_secs_f64(),
-        },
-    })
+        skipped_by_interval,
+        timings,
+    ))
 }
 
 /// Compounds kept `frames` (every `config.skip_interval`-th) into one volume, with PLUS's accumulation

@@ -54,7 +54,7 @@ struct Part {
 /// The parts of a frame: its voxel range along the volume axis where it spans most layers (positions
 /// are affine in the pixel, so the image corners bound it), cut into equal parts. `None` when the frame
 /// misses the slab.
-fn parts_of(p: &SplatParams, threads: usize) -> Option<(usize, Vec<Part>)> {
+fn parts_of(p: &SplatParams, threads: usize) -> Option<Vec<Part>> {
     let (w, h) = (p.image[0] as i32, p.image[1] as i32);
     let lo = [0, 0, p.slab[0] as i32];
     let hi = [p.dims[0] as i32, p.dims[1] as i32, p.slab[1] as i32];
@@ -94,7 +94,7 @@ fn parts_of(p: &SplatParams, threads: usize) -> Option<(usize, Vec<Part>)> {
             }
         })
         .collect();
-    Some((axis, parts))
+    Some(parts)
 }
 
 /// Pastes row `y`'s pixels that reach `part`'s voxels, in paste order. `voxels` is scratch space.
@@ -226,8 +226,7 @@ fn paste_nearest_runs(p: &SplatParams, values: &[u8], voxels: &[u32], state: &[A
             let mut k = u64::from(acc / 256);
             let mut running = u64::from(out);
             for &value in run {
-                let r = RECIPROCAL[k as usize + 1];
-                running = (u64::from(value) * r + running * (k * r)) >> 32;
+                running = mean_step(running, k, u32::from(value));
                 k += 1;
             }
             cell.store(pack_state(running as u32, k as u32 * 256), Ordering::Relaxed);
@@ -324,13 +323,18 @@ static RECIPROCAL: [u64; 257] = {
 #[inline]
 fn mean_nearest(p: &SplatParams, out: &mut u32, acc: &mut u32, value: u32) {
     if *acc <= 65279 && acc.is_multiple_of(256) {
-        let k = *acc / 256;
-        let r = RECIPROCAL[k as usize + 1];
-        *out = ((u64::from(value) * r + u64::from(*out) * (u64::from(k) * r)) >> 32) as u32;
+        *out = mean_step(u64::from(*out), u64::from(*acc / 256), value) as u32;
         *acc += 256;
     } else {
         apply_nearest(p, out, acc, value);
     }
+}
+
+/// One nearest MEAN step from `out` over `k` contributions (`k` < 256): `(value R + out (k R)) >> 32`.
+#[inline]
+fn mean_step(out: u64, k: u64, value: u32) -> u64 {
+    let r = RECIPROCAL[k as usize + 1];
+    (u64::from(value) * r + out * (k * r)) >> 32
 }
 
 /// Pastes one frame into one slab's states (see the module docs). `pixels` is the frame pool as bytes.
@@ -345,7 +349,7 @@ pub fn paste_frame(
     if h == 0 || p.image[0] == 0 {
         return;
     }
-    let Some((_, parts)) = parts_of(p, rayon::current_num_threads()) else {
+    let Some(parts) = parts_of(p, rayon::current_num_threads()) else {
         return;
     };
     scratch.voxels.resize_with(parts.len(), Vec::new);
