@@ -11,6 +11,7 @@
 use std::path::Path;
 use std::process::Command;
 
+use marus::controller::runner::RunOptions;
 use marus::session::twin::{TwinOptions, run_twin_sweep};
 use marus_drivers::sim::Scenario;
 use marus_drivers::sim::scenario::MotionSpec;
@@ -65,10 +66,10 @@ fn a_twin_sweep_replayed_from_its_folder_makes_the_same_decisions_and_volume() {
         .prefix("marus-replay-original-")
         .tempdir()
         .unwrap();
-    let options = TwinOptions {
+    let options = TwinOptions::with_run(RunOptions {
         backend: BackendChoice::Cpu,
-        ..TwinOptions::default()
-    };
+        ..RunOptions::default()
+    });
     let sweep = run_twin_sweep(short_scenario(), &options, original.path(), &mut |_, _| {}).unwrap();
     let replay_files = sweep
         .files

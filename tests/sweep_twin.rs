@@ -8,6 +8,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use marus::controller::runner::RunOptions;
 use marus::report::SweepReport;
 use marus::session::twin::{TwinOptions, TwinSweep, run_twin_sweep};
 use marus_drivers::sim::scenario::MotionSpec;
@@ -17,10 +18,10 @@ use marus_engine::compound::{BackendChoice, CompoundConfig, CompounderOptions, G
 use marus_engine::io::{ReadLimits, frames_from_sequence, read_sequence, read_volume};
 
 fn options() -> TwinOptions {
-    TwinOptions {
+    TwinOptions::with_run(RunOptions {
         backend: BackendChoice::Cpu,
-        ..TwinOptions::default()
-    }
+        ..RunOptions::default()
+    })
 }
 
 /// The example scenario with its motion replaced.

@@ -36,10 +36,10 @@ fn the_documented_example_parses_as_the_papers_setup() {
     assert_eq!(*kinect, marus_drivers::ros::RosKinectConfig::default());
     assert_eq!(*iiwa, marus_drivers::ros::RosIiwaConfig::default());
     #[allow(clippy::float_cmp)] // the example writes the default as it is
-    let default_radius = config.markers.sphere_radius_mm == MarkerParams::default().sphere_radius_mm;
+    let default_radius = config.markers.sphere_radius_mm == Some(MarkerParams::default().sphere_radius_mm);
     assert!(
         default_radius,
-        "markers.sphere_radius_mm = {}",
+        "markers.sphere_radius_mm = {:?}",
         config.markers.sphere_radius_mm
     );
 }

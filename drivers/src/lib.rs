@@ -6,6 +6,8 @@ pub mod device;
 pub mod igtl;
 pub mod replay;
 pub mod ros;
+pub mod safety;
+pub mod settings;
 pub mod sim;
 
 pub use device::{

@@ -3,9 +3,8 @@
 
 #![allow(clippy::unwrap_used)]
 
-use marus_drivers::ros::{
-    IrRegistration, ProbeAxis, RosConfigError, RosIiwaConfig, RosKinectConfig, TimeSource,
-};
+use marus_drivers::ros::{IrRegistration, ProbeAxis, RosIiwaConfig, RosKinectConfig, TimeSource};
+use marus_drivers::settings::InvalidSetting;
 use serde::Deserialize;
 
 /// How the CLI embeds the sections (the lead's SYSTEM.toml puts them under its device roles).
@@ -88,10 +87,7 @@ fn misspelt_keys_and_bad_values_are_named() {
     let error = devices.ros_iiwa.validate().unwrap_err();
     assert!(matches!(
         error,
-        RosConfigError::Invalid {
-            field: "joint_relative_velocity",
-            ..
-        }
+        InvalidSetting { ref key, .. } if key == "joint_relative_velocity"
     ));
     assert!(error.to_string().contains("joint_relative_velocity"));
 }
@@ -106,10 +102,7 @@ fn the_force_sign_is_one_or_minus_one() {
     assert!(
         matches!(
             error,
-            RosConfigError::Invalid {
-                field: "force_sign",
-                ..
-            }
+            InvalidSetting { ref key, .. } if key == "force_sign"
         ),
         "{error}"
     );

@@ -13,10 +13,8 @@ use std::time::{Duration, Instant};
 
 use harness::{RosMaster, StandIn, wait_for, wall_s};
 use marus_drivers::ros::{RosIiwa, RosIiwaConfig};
-use marus_drivers::{
-    DeviceError, RobotArm, RobotCommand, SafetyLimits, SafetyViolation, SystemClock, WorkspaceBox,
-};
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use marus_drivers::{DeviceError, RobotArm, RobotCommand, SafetyLimits, SafetyViolation, SystemClock};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde_json::Value;
 
 const SETPOINT_RATE_HZ: f64 = 50.0;
@@ -25,10 +23,8 @@ fn limits() -> SafetyLimits {
     SafetyLimits {
         max_force_n: 15.0,
         max_speed_mm_s: 40.0,
-        workspace: WorkspaceBox {
-            min_mm: Point3::new(300.0, -300.0, 100.0),
-            max_mm: Point3::new(800.0, 300.0, 600.0),
-        },
+        workspace_min_mm: [300.0, -300.0, 100.0],
+        workspace_max_mm: [800.0, 300.0, 600.0],
         max_state_age_s: 0.1,
     }
 }

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
 use indicatif::{ProgressBar, ProgressStyle};
+use marus::controller::runner::RunOptions;
 use marus::session::system::{RunOverrides, run_system};
 use marus::session::twin::{TwinOptions, run_twin_sweep};
 use marus_drivers::sim::Scenario;
@@ -101,14 +102,9 @@ fn overrides(common: &CommonArgs) -> anyhow::Result<RunOverrides> {
 }
 
 fn twin_options(common: &CommonArgs) -> anyhow::Result<TwinOptions> {
-    let given = overrides(common)?;
-    let defaults = TwinOptions::default();
-    Ok(TwinOptions {
-        spacing_mm: given.spacing_mm.unwrap_or(defaults.spacing_mm),
-        method: given.method.unwrap_or(defaults.method),
-        backend: given.backend.unwrap_or(defaults.backend),
-        ..defaults
-    })
+    let mut run = RunOptions::default();
+    overrides(common)?.apply(&mut run);
+    Ok(TwinOptions::with_run(run))
 }
 
 fn progress_bar(common: &CommonArgs) -> ProgressBar {

@@ -1,12 +1,16 @@
-//! Settings of the sweep controller, with the defaults used on the digital twin and the real system.
+//! Settings of the sweep controller, with the defaults used on the digital twin and the real system. The
+//! type is the `[controller]` table of both `SYSTEM.toml` and a scenario file: a setting added here (with
+//! its doc and its default) is read, checked and written by both.
 
-use marus_drivers::{SafetyLimits, WorkspaceBox};
+use marus_drivers::SafetyLimits;
+use marus_drivers::settings::{InvalidSetting, positive};
 use marus_pipeline::planning::PlanningParams;
 use marus_pipeline::vision::VisionParams;
-use nalgebra::Point3;
+use serde::{Deserialize, Serialize};
 
 /// How the sweep is executed, and the safety envelope every command is checked against.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct ControllerConfig {
     /// Probe speed along the path while imaging, mm/s (the paper sweeps at about 10 mm/s).
     pub sweep_speed_mm_s: f64,
@@ -43,11 +47,15 @@ pub struct ControllerConfig {
     pub planning_attempts: usize,
     /// Plan/monitor markers within this distance of a marker-source observation are the same marker, mm.
     pub marker_association_mm: f64,
-    /// The safety envelope.
+    /// The safety envelope: a table of its own in the files (`SYSTEM.toml`'s `[limits]`), composed in by
+    /// the file that holds both.
+    #[serde(skip)]
     pub safety: SafetyLimits,
-    /// Vision stages (markers, line, lift, normals).
+    /// Vision stages (markers, line, lift, normals); not in the files.
+    #[serde(skip)]
     pub vision: VisionParams,
-    /// Key points, orientations and pose resampling.
+    /// Key points, orientations and pose resampling; not in the files.
+    #[serde(skip)]
     pub planning: PlanningParams,
 }
 
@@ -71,17 +79,65 @@ impl Default for ControllerConfig {
             blind_abort_s: 60.0,
             planning_attempts: 5,
             marker_association_mm: 15.0,
-            safety: SafetyLimits {
-                max_force_n: 15.0,
-                max_speed_mm_s: 50.0,
-                workspace: WorkspaceBox {
-                    min_mm: Point3::new(200.0, -500.0, -50.0),
-                    max_mm: Point3::new(1000.0, 500.0, 800.0),
-                },
-                max_state_age_s: 0.1,
-            },
+            safety: SafetyLimits::default(),
             vision: VisionParams::default(),
             planning: PlanningParams::default(),
         }
+    }
+}
+
+impl ControllerConfig {
+    /// Checks every setting of the `[controller]` table, and that the sweep fits in its safety envelope
+    /// (which [`SafetyLimits::validate`] checks on its own); keys are relative to the table.
+    pub fn validate(&self) -> Result<(), InvalidSetting> {
+        for (key, value) in [
+            ("sweep_speed_mm_s", self.sweep_speed_mm_s),
+            ("contact_force_n", self.contact_force_n),
+            ("contact_band_n", self.contact_band_n),
+            ("contact_settle_s", self.contact_settle_s),
+            ("approach_height_mm", self.approach_height_mm),
+            ("transit_speed_mm_s", self.transit_speed_mm_s),
+            ("descent_speed_mm_s", self.descent_speed_mm_s),
+            ("position_tolerance_mm", self.position_tolerance_mm),
+            ("lead_mm", self.lead_mm),
+            ("holdback_s", self.holdback_s),
+            ("resume_overlap_mm", self.resume_overlap_mm),
+            ("max_pose_extrapolation_s", self.max_pose_extrapolation_s),
+            ("camera_timeout_s", self.camera_timeout_s),
+            ("robot_stale_abort_s", self.robot_stale_abort_s),
+            ("blind_abort_s", self.blind_abort_s),
+            ("marker_association_mm", self.marker_association_mm),
+        ] {
+            positive(key, value)?;
+        }
+        if self.planning_attempts == 0 {
+            return Err(InvalidSetting::new("planning_attempts", "must be at least 1"));
+        }
+        let limits = &self.safety;
+        if self.contact_force_n > limits.max_force_n {
+            return Err(InvalidSetting::new(
+                "contact_force_n",
+                format!(
+                    "{} N is over the safety limit max_force_n = {} N",
+                    self.contact_force_n, limits.max_force_n
+                ),
+            ));
+        }
+        for (key, speed) in [
+            ("sweep_speed_mm_s", self.sweep_speed_mm_s),
+            ("transit_speed_mm_s", self.transit_speed_mm_s),
+            ("descent_speed_mm_s", self.descent_speed_mm_s),
+        ] {
+            if speed > limits.max_speed_mm_s {
+                return Err(InvalidSetting::new(
+                    key,
+                    format!(
+                        "{speed} mm/s is over the safety limit max_speed_mm_s = {} mm/s",
+                        limits.max_speed_mm_s
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 }

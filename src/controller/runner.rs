@@ -12,12 +12,15 @@
 
 use std::time::Instant;
 
+use marus_drivers::settings::{InvalidSetting, at_least, positive};
 use marus_drivers::{MarkerSource, RgbdCamera, RobotArm, UltrasoundSource};
 use marus_engine::compound::{
-    CompoundConfig, CompoundError, Compounder, CompounderOptions, GeometrySpec, compound,
+    Accumulation, BackendChoice, CompoundConfig, CompoundError, Compounder, CompounderOptions,
+    DEFAULT_ACCUMULATION, GeometrySpec, Method, compound,
 };
 use marus_engine::{BackendInfo, SegmentId, TrackedFrame, Volume, VolumeGeometry};
 use nalgebra::{Isometry3, Matrix4, Point3, Vector3, Vector4};
+use serde::{Deserialize, Serialize};
 
 use super::machine::{Command, Event, SweepController};
 use super::recorder::{RecordError, Recorder};
@@ -42,19 +45,24 @@ pub trait Pacing {
     fn advance(&mut self, dt_s: f64);
 }
 
-/// Settings of [`run_sweep`].
-#[derive(Debug, Clone)]
+/// Settings of [`run_sweep`]: the loop and the volumes (the `[run]` table of `SYSTEM.toml` and of a
+/// scenario file). Compounding settings not named here are the engine's defaults.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct RunOptions {
-    /// Loop period, s.
+    /// Controller loop period, s.
     pub tick_s: f64,
     /// The sweep is aborted after this long, s.
     pub max_duration_s: f64,
-    /// Compounding settings of the live volume and of the uncompensated one.
-    pub compound: CompoundConfig,
-    /// Backend and limits of the compounder.
-    pub compounder: CompounderOptions,
     /// Isotropic voxel spacing of the volumes, mm.
     pub spacing_mm: f64,
+    /// Compounding method of the live volume and of the uncompensated one: `pnn`, `linear` or `vnn`.
+    pub method: Method,
+    /// Compounding backend: `auto`, `gpu` or `cpu`.
+    pub backend: BackendChoice,
+    /// How MEAN accumulates: `order-free` (the true weighted mean) or `plus` (PLUS's running mean,
+    /// rounded at every step).
+    pub accumulation: Accumulation,
     /// Margin around the planned sweep's footprint in the live volume, mm.
     pub volume_margin_mm: f64,
 }
@@ -64,10 +72,38 @@ impl Default for RunOptions {
         Self {
             tick_s: 0.005,
             max_duration_s: 900.0,
-            compound: CompoundConfig::default(),
-            compounder: CompounderOptions::default(),
             spacing_mm: 0.5,
+            method: Method::Nearest,
+            backend: BackendChoice::Auto,
+            accumulation: DEFAULT_ACCUMULATION,
             volume_margin_mm: 10.0,
+        }
+    }
+}
+
+impl RunOptions {
+    /// Checks every value; keys are relative to the `[run]` table.
+    pub fn validate(&self) -> Result<(), InvalidSetting> {
+        positive("tick_s", self.tick_s)?;
+        positive("max_duration_s", self.max_duration_s)?;
+        positive("volume_margin_mm", self.volume_margin_mm)?;
+        at_least("spacing_mm", self.spacing_mm, 0.1, "mm")
+    }
+
+    /// The compounding settings of the volumes.
+    pub fn compound_config(&self) -> CompoundConfig {
+        CompoundConfig {
+            method: self.method,
+            accumulation: self.accumulation,
+            ..CompoundConfig::default()
+        }
+    }
+
+    /// The compounder's backend and limits.
+    pub fn compounder_options(&self) -> CompounderOptions {
+        CompounderOptions {
+            backend: self.backend,
+            ..CompounderOptions::default()
         }
     }
 }
@@ -247,8 +283,8 @@ impl<'a> LiveVolume<'a> {
             let geometry = planned_geometry(controller, frame, self.options)?;
             let mut compounder = Compounder::new(
                 geometry,
-                self.options.compound.clone(),
-                self.options.compounder.clone(),
+                self.options.compound_config(),
+                self.options.compounder_options(),
             )?;
             compounder.set_segment_correction(0, controller.segment_correction_of(0));
             for (segment, correction) in &self.corrections {
@@ -358,7 +394,13 @@ pub fn uncompensated_volume(
         spacing_mm: [options.spacing_mm; 3],
         recompute_spacing_z: false,
     };
-    let compounded = compound(&frames, &spec, &options.compound, &options.compounder, |_, _| {})?;
+    let compounded = compound(
+        &frames,
+        &spec,
+        &options.compound_config(),
+        &options.compounder_options(),
+        |_, _| {},
+    )?;
     // `compound` always reads the accumulation back.
     let accumulation = compounded.accumulation.unwrap_or_default();
     Ok(Some((compounded.volume, accumulation)))

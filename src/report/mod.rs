@@ -384,7 +384,7 @@ pub fn build(
                 .map_or_else(String::new, |b| b.adapter.clone()),
             frames_per_s: result.frames_per_s(),
             spacing_mm: options.spacing_mm,
-            method: options.compound.method.name().to_string(),
+            method: options.method.name().to_string(),
             dims: result.volume.as_ref().map(|v| v.geometry.dims),
         },
         plan,

@@ -13,6 +13,7 @@ use std::sync::Arc;
 
 use marus_drivers::Clock;
 use marus_drivers::replay::{LoggingCamera, LoggingMarkers, LoggingRobot, MarkerLogWriter, RobotLogWriter};
+use marus_drivers::settings::InvalidSetting;
 use marus_engine::io::{VolumeWriteOptions, write_volume};
 use nalgebra::Isometry3;
 
@@ -29,30 +30,42 @@ pub enum SessionError {
     Sim(#[from] marus_drivers::sim::SimError),
     /// The camera calibration failed.
     #[error("hand-eye calibration: {0}")]
-    Calibration(String),
+    Calibration(#[source] ErrorSource),
     /// The configuration cannot be used.
     #[error(transparent)]
     Config(#[from] super::system::SystemConfigError),
+    /// A scenario's sweep settings cannot be used (the key names the table: `controller.lead_mm`).
+    #[error("scenario: {0}")]
+    Scenario(#[source] InvalidSetting),
+    /// The loop or volume settings cannot be used (keys of the `[run]` table).
+    #[error("run options: {0}")]
+    RunOptions(#[source] InvalidSetting),
     /// A device could not be opened or connected.
-    #[error("{role}: {message}")]
+    #[error("{role}: {source}")]
     Device {
         /// The role (`robot`, `ultrasound`, `camera`, `markers`).
         role: &'static str,
         /// What failed.
-        message: String,
+        #[source]
+        source: ErrorSource,
     },
     /// The run failed.
     #[error(transparent)]
     Run(#[from] crate::controller::runner::RunError),
     /// Writing an output failed.
-    #[error("writing {path}: {message}")]
+    #[error("writing {path}: {source}")]
     Output {
         /// The file.
         path: PathBuf,
         /// What failed.
-        message: String,
+        #[source]
+        source: ErrorSource,
     },
 }
+
+/// The error a device, a writer or the calibration returned, kept whole (its own type and sources) for
+/// the caller; only the command line turns it into words.
+pub type ErrorSource = Box<dyn std::error::Error + Send + Sync>;
 
 /// The files a sweep leaves.
 #[derive(Debug, Clone)]
@@ -115,10 +128,10 @@ pub struct SessionOutcome {
     pub files: SweepFiles,
 }
 
-fn output_error(path: &Path) -> impl FnOnce(String) -> SessionError + '_ {
-    move |message| SessionError::Output {
+fn output_error<E: Into<ErrorSource>>(path: &Path) -> impl FnOnce(E) -> SessionError + '_ {
+    move |source| SessionError::Output {
         path: path.to_path_buf(),
-        message,
+        source: source.into(),
     }
 }
 
@@ -132,10 +145,9 @@ pub fn run_session(
     observe: &mut dyn FnMut(&SweepController, f64),
 ) -> Result<SessionOutcome, SessionError> {
     let out_dir = session.out_dir;
-    std::fs::create_dir_all(out_dir).map_err(|e| output_error(out_dir)(e.to_string()))?;
+    std::fs::create_dir_all(out_dir).map_err(|e| output_error(out_dir)(e))?;
     let recording_path = out_dir.join("recording.igs.mha");
-    let mut recorder =
-        Recorder::create(&recording_path).map_err(|e| output_error(&recording_path)(e.to_string()))?;
+    let mut recorder = Recorder::create(&recording_path).map_err(|e| output_error(&recording_path)(e))?;
     let replay_files = ReplayFiles {
         robot_log: out_dir.join("robot.jsonl"),
         marker_log: out_dir.join("markers.jsonl"),
@@ -144,9 +156,9 @@ pub fn run_session(
     };
     let result = if session.save_replay_inputs {
         let robot_log = RobotLogWriter::create(&replay_files.robot_log)
-            .map_err(|e| output_error(&replay_files.robot_log)(e.to_string()))?;
+            .map_err(|e| output_error(&replay_files.robot_log)(e))?;
         let marker_log = MarkerLogWriter::create(&replay_files.marker_log)
-            .map_err(|e| output_error(&replay_files.marker_log)(e.to_string()))?;
+            .map_err(|e| output_error(&replay_files.marker_log)(e))?;
         let mut robot = LoggingRobot::new(&mut *devices.robot, robot_log, session.clock.clone());
         let mut markers = LoggingMarkers::new(&mut *devices.markers, marker_log);
         let mut camera = LoggingCamera::new(&mut *devices.camera, &replay_files.camera_dir);
@@ -180,7 +192,7 @@ pub fn run_session(
     let replay = if session.save_replay_inputs {
         let config = super::system::SystemConfig::replay_of(".", session);
         std::fs::write(&replay_files.config, config.to_toml_string())
-            .map_err(|e| output_error(&replay_files.config)(e.to_string()))?;
+            .map_err(|e| output_error(&replay_files.config)(e))?;
         Some(replay_files)
     } else {
         None
@@ -189,7 +201,7 @@ pub fn run_session(
     let recording = match recorded {
         Ok(_) => Some(recording_path),
         Err(RecordError::Empty) => None,
-        Err(e) => return Err(output_error(&recording_path)(e.to_string())),
+        Err(e) => return Err(output_error(&recording_path)(e)),
     };
     let (report, mut files) = write_outputs(controller, &result, session)?;
     files.recording = recording;
@@ -206,8 +218,7 @@ fn write_outputs(
     let output = |name: &str| session.out_dir.join(name);
     let write = |name: &str, volume: &marus_engine::Volume| -> Result<PathBuf, SessionError> {
         let path = output(name);
-        write_volume(&path, volume, VolumeWriteOptions::default())
-            .map_err(|e| output_error(&path)(e.to_string()))?;
+        write_volume(&path, volume, VolumeWriteOptions::default()).map_err(|e| output_error(&path)(e))?;
         Ok(path)
     };
     let volume_path = result
@@ -217,7 +228,7 @@ fn write_outputs(
         .transpose()?;
     let uncompensated_name = output("volume_uncompensated.mha");
     let uncompensated = uncompensated_volume(result, &session.object_from_base, session.run_options)
-        .map_err(|e| output_error(&uncompensated_name)(e.to_string()))?;
+        .map_err(|e| output_error(&uncompensated_name)(e))?;
     let uncompensated_path = uncompensated
         .as_ref()
         .map(|(v, _)| write("volume_uncompensated.mha", v))

@@ -622,7 +622,7 @@ pub fn run_motion_experiment(
     let mut scene = options.scenario.clone();
     scene.motions.clear();
     scene
-        .validate(&options.sim.robot.limits.workspace)
+        .validate(&options.sim.robot.limits.workspace())
         .map_err(SimError::from)?;
     let specs = options.trial_specs();
     let mut trials = Vec::with_capacity(specs.len());
@@ -864,7 +864,7 @@ pub fn run_trial(
     seed: u64,
 ) -> Result<Trial, ExperimentError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let workspace = sim_options.robot.limits.workspace;
+    let workspace = sim_options.robot.limits.workspace();
     let probe = Sim::new(scene.clone(), sim_options.clone())?.handle;
     let (motion_spec, drawn) = draw_motion(&mut rng, &probe, scene, &workspace, spec)?;
     let mut scenario = scene.clone();

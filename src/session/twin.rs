@@ -15,15 +15,16 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use marus_drivers::Clock;
+use marus_drivers::settings::InvalidSetting;
 use marus_drivers::sim::{Scenario, Sim, SimClock, SimHandle, SimOptions};
-use marus_engine::compound::{BackendChoice, CompoundConfig, CompounderOptions, Method};
+use marus_drivers::{Clock, SafetyLimits};
 use marus_pipeline::calibration::calibrate_hand_eye;
 use marus_pipeline::calibration::robust::RobustParams;
 use nalgebra::{Isometry3, Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
+use serde::Deserialize as _;
 
 pub use super::common::{SessionError, SweepFiles};
 use super::common::{SessionRun, run_session};
@@ -52,31 +53,62 @@ impl Truth for SimHandle {
 /// Settings of a twin sweep that are not in the scenario.
 #[derive(Debug, Clone)]
 pub struct TwinOptions {
-    /// Voxel spacing of the volumes, mm.
-    pub spacing_mm: f64,
-    /// Compounding method.
-    pub method: Method,
-    /// Compounding backend.
-    pub backend: BackendChoice,
+    /// The loop and the volumes (`SYSTEM.toml`'s `[run]`, or the command line's).
+    pub run: RunOptions,
     /// Noise of the calibration point pairs (camera and robot), mm; 0 uses the true `base_from_camera`.
     pub calibration_noise_mm: f64,
-    /// Sweeps longer than this (simulated time) are aborted, s.
-    pub max_duration_s: f64,
     /// The twin's own settings (robot, probe, camera, markers).
     pub sim: SimOptions,
 }
 
+/// The paper's hand-eye calibration residuals are a few tenths of a millimetre; the twin's calibration
+/// pairs get noise of that size.
+pub const TWIN_CALIBRATION_NOISE_MM: f64 = 0.3;
+
 impl Default for TwinOptions {
     fn default() -> Self {
+        Self::with_run(RunOptions::default())
+    }
+}
+
+impl TwinOptions {
+    /// The twin's defaults with `run`.
+    pub fn with_run(run: RunOptions) -> Self {
         Self {
-            spacing_mm: 0.5,
-            method: Method::Nearest,
-            backend: BackendChoice::Auto,
-            calibration_noise_mm: 0.3,
-            max_duration_s: 600.0,
+            run,
+            calibration_noise_mm: TWIN_CALIBRATION_NOISE_MM,
             sim: SimOptions::default(),
         }
     }
+}
+
+/// The controller settings of a twin sweep: the scenario's `[controller]` table over the defaults, its
+/// `[sweep]` speed and force, and the patient-safe force and speed caps with the twin arm's workspace.
+pub fn twin_controller_config(
+    scenario: &Scenario,
+    sim: &SimOptions,
+) -> Result<ControllerConfig, InvalidSetting> {
+    for (key, sweep_key) in [("sweep_speed_mm_s", "speed"), ("contact_force_n", "force")] {
+        if scenario.controller.contains_key(key) {
+            return Err(InvalidSetting::new(
+                format!("controller.{key}"),
+                format!("is the scenario's [sweep] {sweep_key}: set it there"),
+            ));
+        }
+    }
+    let table = toml::Value::Table(scenario.controller.clone());
+    let config = ControllerConfig::deserialize(table)
+        .map_err(|e| InvalidSetting::new("controller", e.to_string().trim_end().to_string()))?;
+    let config = ControllerConfig {
+        sweep_speed_mm_s: scenario.sweep.speed_mm_s,
+        contact_force_n: scenario.sweep.force_n,
+        // The controller keeps its own (patient-safe) force and speed caps; where the arm can reach is
+        // the twin's.
+        safety: SafetyLimits::default().with_workspace(&sim.robot.limits.workspace()),
+        ..config
+    };
+    config.validate().map_err(|e| e.under("controller"))?;
+    Ok(config)
 }
 
 /// What a twin sweep produced.
@@ -116,7 +148,7 @@ pub fn simulated_calibration(
         return Ok((*truth_base_from_camera, 0.0));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xca11_b4a7);
-    let noise = Normal::new(0.0, noise_mm).map_err(|e| SessionError::Calibration(e.to_string()))?;
+    let noise = Normal::new(0.0, noise_mm).map_err(|e| SessionError::Calibration(e.into()))?;
     let mut camera = Vec::new();
     let mut base = Vec::new();
     for board in 0..2 {
@@ -132,7 +164,7 @@ pub fn simulated_calibration(
         }
     }
     let calibration = calibrate_hand_eye(&camera, &base, &RobustParams::default())
-        .map_err(|e| SessionError::Calibration(e.to_string()))?;
+        .map_err(|e| SessionError::Calibration(e.into()))?;
     Ok((calibration.base_from_camera, calibration.rms_mm))
 }
 
@@ -144,9 +176,9 @@ pub fn run_twin_sweep(
     out_dir: &Path,
     progress: &mut dyn FnMut(&SweepController, f64),
 ) -> Result<TwinSweep, SessionError> {
+    options.run.validate().map_err(SessionError::RunOptions)?;
+    let config = twin_controller_config(&scenario, &options.sim).map_err(SessionError::Scenario)?;
     let seed = scenario.noise.seed;
-    let sweep_speed = scenario.sweep.speed_mm_s;
-    let sweep_force = scenario.sweep.force_n;
     let mut sim = Sim::new(scenario, options.sim.clone())?;
     let handle: SimHandle = sim.handle.clone();
     let truth_base_from_object = handle.base_from_object(0.0);
@@ -156,17 +188,6 @@ pub fn run_twin_sweep(
         options.calibration_noise_mm,
         seed,
     )?;
-    let config = ControllerConfig {
-        sweep_speed_mm_s: sweep_speed,
-        contact_force_n: sweep_force,
-        // The controller keeps its own (patient-safe) force and speed caps; where the arm can reach is
-        // the twin's.
-        safety: marus_drivers::SafetyLimits {
-            workspace: options.sim.robot.limits.workspace,
-            ..ControllerConfig::default().safety
-        },
-        ..ControllerConfig::default()
-    };
     let object_from_base = truth_base_from_object.inverse();
     let mut controller = SweepController::new(
         config.clone(),
@@ -174,19 +195,6 @@ pub fn run_twin_sweep(
         base_from_camera,
         object_from_base,
     );
-    let run_options = RunOptions {
-        compound: CompoundConfig {
-            method: options.method,
-            ..CompoundConfig::default()
-        },
-        compounder: CompounderOptions {
-            backend: options.backend,
-            ..CompounderOptions::default()
-        },
-        spacing_mm: options.spacing_mm,
-        max_duration_s: options.max_duration_s,
-        ..RunOptions::default()
-    };
     let mut pacing = SimPacing {
         clock: sim.clock.clone(),
     };
@@ -214,7 +222,7 @@ pub fn run_twin_sweep(
     };
     let session = SessionRun {
         out_dir,
-        run_options: &run_options,
+        run_options: &options.run,
         controller_config: &config,
         base_from_camera,
         object_from_base,

@@ -53,6 +53,7 @@ pub mod message;
 pub mod pairing;
 mod queue;
 pub mod server;
+pub mod settings;
 pub mod slicer;
 pub mod ultrasound;
 
@@ -67,6 +68,7 @@ pub use message::{
 };
 pub use pairing::{PoseLookup, PoseMatch, PoseTrack};
 pub use server::{ClientId, IgtlServer, ServerEvent, ServerOptions};
+pub use settings::{IgtlSourceSettings, IgtlStream};
 pub use slicer::{SlicerFrame, SlicerOptions, SlicerServer};
 pub use ultrasound::{
     DeviceClock, IgtlUltrasoundSource, PoseSource, ProbeCalibration, TimestampMapper, UltrasoundStreamConfig,

@@ -64,8 +64,10 @@ pub mod device_names {
 /// How many distinct unexpected IMAGE device names are told apart; the rest are counted together.
 const MAX_UNEXPECTED_NAMES: usize = 16;
 
-/// How the sender's timestamps relate to the system clock.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// How the sender's timestamps relate to the system clock (`SYSTEM.toml`: `auto`, `unix`, `relative`,
+/// `arrival`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum DeviceClock {
     /// Decided on the first timestamped message: 0 (unset) -> `Arrival`; within
     /// [`UNIX_AGREEMENT_S`] of this host's Unix time -> `Unix`; otherwise `Relative`.

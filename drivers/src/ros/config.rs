@@ -5,38 +5,13 @@
 
 use serde::{Deserialize, Serialize};
 
-/// A configuration value that cannot work.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum RosConfigError {
-    /// A field has an impossible value.
-    #[error("ROS device configuration: `{field}` is invalid: {reason}")]
-    Invalid {
-        /// The TOML key, dotted from the section.
-        field: &'static str,
-        /// Why.
-        reason: String,
-    },
+use crate::settings::{InvalidSetting, positive as check_positive};
+
+fn invalid(key: &str, problem: impl Into<String>) -> InvalidSetting {
+    InvalidSetting::new(key, problem)
 }
 
-fn invalid(field: &'static str, reason: impl Into<String>) -> RosConfigError {
-    RosConfigError::Invalid {
-        field,
-        reason: reason.into(),
-    }
-}
-
-fn check_positive(field: &'static str, value: f64) -> Result<(), RosConfigError> {
-    if value.is_finite() && value > 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(
-            field,
-            format!("must be a finite number > 0, got {value}"),
-        ))
-    }
-}
-
-fn check_master_uri(uri: &str) -> Result<(), RosConfigError> {
+fn check_master_uri(uri: &str) -> Result<(), InvalidSetting> {
     let rest = uri
         .strip_prefix("http://")
         .ok_or_else(|| invalid("master_uri", format!("must start with http:// (got {uri:?})")))?;
@@ -50,7 +25,7 @@ fn check_master_uri(uri: &str) -> Result<(), RosConfigError> {
     }
 }
 
-fn check_name(field: &'static str, name: &str) -> Result<(), RosConfigError> {
+fn check_name(field: &str, name: &str) -> Result<(), InvalidSetting> {
     let valid = !name.is_empty()
         && name
             .chars()
@@ -152,7 +127,7 @@ impl Default for DesiredForceConfig {
 }
 
 impl DesiredForceConfig {
-    fn validate(&self) -> Result<(), RosConfigError> {
+    fn validate(&self) -> Result<(), InvalidSetting> {
         check_positive("force_mode.stiffness_n_per_m", self.stiffness_n_per_m)?;
         if self.stiffness_n_per_m > 5000.0 {
             return Err(invalid(
@@ -257,7 +232,7 @@ impl Default for RosIiwaConfig {
 
 impl RosIiwaConfig {
     /// Checks every field; the error names the first bad one.
-    pub fn validate(&self) -> Result<(), RosConfigError> {
+    pub fn validate(&self) -> Result<(), InvalidSetting> {
         check_master_uri(&self.master_uri)?;
         check_name("node_name", &self.node_name)?;
         check_name("namespace", &self.namespace)?;
@@ -412,7 +387,7 @@ impl Default for RosKinectConfig {
 
 impl RosKinectConfig {
     /// Checks every field; the error names the first bad one.
-    pub fn validate(&self) -> Result<(), RosConfigError> {
+    pub fn validate(&self) -> Result<(), InvalidSetting> {
         check_master_uri(&self.master_uri)?;
         check_name("node_name", &self.node_name)?;
         check_name("namespace", &self.namespace)?;
@@ -491,19 +466,13 @@ mod tests {
         };
         assert!(matches!(
             bad_uri.validate(),
-            Err(RosConfigError::Invalid {
-                field: "master_uri",
-                ..
-            })
+            Err(InvalidSetting { key, .. }) if key == "master_uri"
         ));
         let mut zero_deviation = RosIiwaConfig::default();
         zero_deviation.force_mode.max_path_deviation_mm[2] = 0.0;
         assert!(matches!(
             zero_deviation.validate(),
-            Err(RosConfigError::Invalid {
-                field: "force_mode.max_path_deviation_mm",
-                ..
-            })
+            Err(InvalidSetting { key, .. }) if key == "force_mode.max_path_deviation_mm"
         ));
         let fast = RosIiwaConfig {
             joint_relative_velocity: 1.5,
@@ -511,10 +480,7 @@ mod tests {
         };
         assert!(matches!(
             fast.validate(),
-            Err(RosConfigError::Invalid {
-                field: "joint_relative_velocity",
-                ..
-            })
+            Err(InvalidSetting { key, .. }) if key == "joint_relative_velocity"
         ));
         let loose = RosKinectConfig {
             pairing_tolerance_s: 0.2,
@@ -522,10 +488,7 @@ mod tests {
         };
         assert!(matches!(
             loose.validate(),
-            Err(RosConfigError::Invalid {
-                field: "pairing_tolerance_s",
-                ..
-            })
+            Err(InvalidSetting { key, .. }) if key == "pairing_tolerance_s"
         ));
     }
 }

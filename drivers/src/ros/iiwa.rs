@@ -723,18 +723,13 @@ impl Drop for RosIiwa {
 #[allow(clippy::float_cmp)] // values pass through unchanged: exact equality is the claim
 mod tests {
     use super::*;
-    use nalgebra::Point3;
-
-    use crate::device::WorkspaceBox;
 
     fn limits() -> SafetyLimits {
         SafetyLimits {
             max_force_n: 12.0,
             max_speed_mm_s: 30.0,
-            workspace: WorkspaceBox {
-                min_mm: Point3::new(300.0, -300.0, 0.0),
-                max_mm: Point3::new(800.0, 300.0, 600.0),
-            },
+            workspace_min_mm: [300.0, -300.0, 0.0],
+            workspace_max_mm: [800.0, 300.0, 600.0],
             max_state_age_s: 0.1,
         }
     }

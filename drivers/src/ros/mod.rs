@@ -25,8 +25,8 @@ mod config;
 mod time;
 
 pub use config::{
-    DesiredForceConfig, IrRegistration, ProbeAxis, RigidTransformConfig, RosConfigError, RosIiwaConfig,
-    RosKinectConfig, TimeSource,
+    DesiredForceConfig, IrRegistration, ProbeAxis, RigidTransformConfig, RosIiwaConfig, RosKinectConfig,
+    TimeSource,
 };
 pub use time::StampMapper;
 

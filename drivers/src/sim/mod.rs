@@ -222,7 +222,7 @@ impl SimOptions {
             && !self
                 .robot
                 .limits
-                .workspace
+                .workspace()
                 .contains(&Point3::from(home.translation.vector))
         {
             return Err(SimError::Options {
@@ -258,7 +258,7 @@ impl SimDevices {
     /// A twin of `scenario` (validated here against the robot's workspace) at t = 0.
     pub fn new(scenario: Scenario, options: SimOptions) -> Result<Self, SimError> {
         options.validate()?;
-        scenario.validate(&options.robot.limits.workspace)?;
+        scenario.validate(&options.robot.limits.workspace())?;
         let world: SharedWorld = Arc::new(Mutex::new(SimWorld::new(scenario, options)));
         Ok(Self {
             clock: SimClock::new(world.clone()),

@@ -61,9 +61,9 @@ impl Default for RobotOptions {
             limits: SafetyLimits {
                 max_force_n: SIM_MAX_FORCE_N,
                 max_speed_mm_s: SIM_MAX_SPEED_MM_S,
-                workspace: super::scenario::default_workspace(),
-                max_state_age_s: 0.1,
-            },
+                ..SafetyLimits::default()
+            }
+            .with_workspace(&super::scenario::default_workspace()),
             max_accel_mm_s2: 500.0,
             max_angular_speed_rad_s: 1.0,
             max_angular_accel_rad_s2: 4.0,

@@ -113,6 +113,12 @@ pub struct Scenario {
     pub motions: Vec<MotionSpec>,
     /// `[noise]`.
     pub noise: NoiseSpec,
+    /// `[controller]`: the sweep controller's settings for this scenario, the keys of `SYSTEM.toml`'s
+    /// `[controller]` (the sweep's speed and force are `[sweep]`'s). The twin session owns their type and
+    /// checks them (`marus::session::twin`); the world model keeps the table as written, so it does not
+    /// depend on the controller.
+    #[serde(skip_serializing_if = "toml::Table::is_empty")]
+    pub controller: toml::Table,
 }
 
 /// `[phantom]`: the gel block.

@@ -263,7 +263,44 @@ impl BackendChoice {
             _ => None,
         }
     }
+
+    /// The CLI name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Auto => "auto",
+            Self::Gpu => "gpu",
+            Self::Cpu => "cpu",
+        }
+    }
 }
+
+/// Settings files spell these choices as the command line does: serde writes the CLI name and reads with
+/// the same parser, so every spelling the command line takes works in a file too.
+macro_rules! serde_by_cli_name {
+    ($($choice:ty: $expected:literal),* $(,)?) => {$(
+        impl serde::Serialize for $choice {
+            fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+                serializer.serialize_str(self.name())
+            }
+        }
+
+        impl<'de> serde::Deserialize<'de> for $choice {
+            fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+                let name = String::deserialize(deserializer)?;
+                Self::parse(&name).ok_or_else(|| {
+                    serde::de::Error::custom(format!("{name:?} is not {}", $expected))
+                })
+            }
+        }
+    )*};
+}
+
+serde_by_cli_name!(
+    Method: "pnn, linear or vnn",
+    Compounding: "mean, max or latest",
+    Accumulation: "order-free or plus",
+    BackendChoice: "auto, gpu or cpu",
+);
 
 /// Everything that decides the compounded voxels (geometry aside).
 #[derive(Debug, Clone, PartialEq)]
