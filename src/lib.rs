@@ -1,7 +1,9 @@
 //! marus: motion-aware robotic 3D ultrasound. This crate holds the sweep controller ([`controller`]), the
-//! sweep report ([`report`]) and complete sweeps on concrete devices ([`session`]); the `marus` binary
-//! (`src/main.rs`) is its command-line interface.
+//! sweep report ([`report`]), complete sweeps on concrete devices ([`session`]) and the paper's
+//! experiments on the digital twin ([`experiment`]); the `marus` binary (`src/main.rs`) is its
+//! command-line interface.
 
 pub mod controller;
+pub mod experiment;
 pub mod report;
 pub mod session;

@@ -8,7 +8,7 @@
 
 use std::process::Command;
 
-use marus::session::experiment::{
+use marus::experiment::{
     MeanSd, MotionExperiment, MotionExperimentOptions, MotionKind, ScoredMethod, TrialOutcome,
     run_motion_experiment,
 };
@@ -28,7 +28,7 @@ fn every_motion_is_compensated_within_the_target_and_beats_the_paper_method() {
         ..MotionExperimentOptions::default()
     };
     let experiment = run_motion_experiment(&options, &mut |_, _, _| {}).unwrap();
-    eprintln!("{}", marus::session::experiment::markdown_tables(&experiment));
+    eprintln!("{}", marus::experiment::markdown_tables(&experiment));
     assert_eq!(experiment.trials.len(), 2 * SET_SIZE);
 
     for trial in &experiment.trials {

@@ -11,6 +11,7 @@ pub mod normals;
 pub mod overlay;
 pub mod planning;
 pub mod registration;
+#[cfg(feature = "synthetic")]
 pub mod synthetic;
 pub mod vision;
 

@@ -1,5 +1,5 @@
 //! `marus experiment motion [--trials 10] [--seed 1] [--scenario FILE] --output DIR`: the paper's
-//! movement-compensation experiment on the digital twin (see `marus::session::experiment` for the
+//! movement-compensation experiment on the digital twin (see `marus::experiment` for the
 //! protocol). DIR gets `experiment.json` (every trial and the summary) and `experiment.md` (the tables
 //! beside the paper's numbers); the tables are printed too.
 
@@ -7,9 +7,7 @@ use std::path::PathBuf;
 
 use anyhow::Context as _;
 use indicatif::{ProgressBar, ProgressStyle};
-use marus::session::experiment::{
-    MotionExperimentOptions, markdown_tables, run_motion_experiment, write_outputs,
-};
+use marus::experiment::{MotionExperimentOptions, markdown_tables, run_motion_experiment, write_outputs};
 use marus_drivers::sim::Scenario;
 
 /// `marus experiment <EXPERIMENT>`

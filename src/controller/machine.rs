@@ -267,6 +267,23 @@ struct PendingFrame {
     segment: SegmentId,
 }
 
+/// The motion monitor of a sweep: watching `marker_ids` (the line's ends among them), re-registering on at
+/// least four markers, and predicting each re-registration's error along the remaining sweep path (camera
+/// frame) when there is one. The paper's experiments build their monitor with it too, so they measure the controller's own.
+pub fn sweep_monitor(
+    marker_ids: Vec<u32>,
+    end_marker_ids: Vec<u32>,
+    path_camera_mm: Option<Vec<Point3<f64>>>,
+) -> Monitor {
+    let mut params = MonitorParams::new(marker_ids, end_marker_ids);
+    params.registration.min_markers = 4;
+    let mut monitor = Monitor::new(params);
+    if let Some(path) = path_camera_mm {
+        monitor.set_path(path);
+    }
+    monitor
+}
+
 /// The motion-aware sweep controller.
 #[derive(Debug)]
 pub struct SweepController {
@@ -517,18 +534,14 @@ impl SweepController {
             })?;
             end_ids.push(id);
         }
-        let mut params = MonitorParams::new(ids.clone(), end_ids.clone());
-        params.registration.min_markers = 4;
-        let mut monitor = Monitor::new(params);
-        if let Some(path) = &self.path {
-            let camera_from_base = self.base_from_camera.inverse();
-            monitor.set_path(
-                path.poses()
-                    .iter()
-                    .map(|p| camera_from_base * Point3::from(p.translation.vector))
-                    .collect(),
-            );
-        }
+        let camera_from_base = self.base_from_camera.inverse();
+        let path_camera_mm = self.path.as_ref().map(|path| {
+            path.poses()
+                .iter()
+                .map(|p| camera_from_base * Point3::from(p.translation.vector))
+                .collect()
+        });
+        let monitor = sweep_monitor(ids.clone(), end_ids.clone(), path_camera_mm);
         self.log.marker_ids = ids;
         self.log.end_marker_ids = end_ids;
         self.monitor = Some(monitor);
