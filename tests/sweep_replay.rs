@@ -3,6 +3,8 @@
 //! decisions (every phase change at the same time, the same motion detected, measured and resumed) and the
 //! same volumes, voxel for voxel.
 //!
+//! The twin itself is deterministic: the same scenario and seed give the same files, byte for byte.
+//!
 //! A short sweep (a 100 mm line at 20 mm/s, one 30 mm translation halfway) keeps the debug test within a
 //! couple of minutes on two cores; the compounding backend is the CPU one.
 
@@ -162,4 +164,54 @@ fn a_twin_sweep_replayed_from_its_folder_makes_the_same_decisions_and_volume() {
     // The replay leaves its own replay inputs: a replay of a replay is possible too.
     assert!(replayed.path().join("replay.toml").is_file());
     assert!(replayed.path().join("robot.jsonl").is_file());
+}
+
+/// Two runs of the twin on the same scenario (same noise seed) leave byte-identical recordings, logs and
+/// volumes: every random draw of the twin and of the calibration is seeded, and nothing depends on the
+/// host's clock or thread timing.
+#[test]
+fn the_twin_gives_the_same_files_for_the_same_seed() {
+    let options = TwinOptions::with_run(RunOptions {
+        backend: BackendChoice::Cpu,
+        ..RunOptions::default()
+    });
+    let runs: Vec<tempfile::TempDir> = (0..2)
+        .map(|run| {
+            let dir = tempfile::Builder::new()
+                .prefix(&format!("marus-twin-determinism-{run}-"))
+                .tempdir()
+                .unwrap();
+            run_twin_sweep(short_scenario(), &options, dir.path(), &mut |_, _| {}).unwrap();
+            dir
+        })
+        .collect();
+    for name in [
+        "recording.igs.mha",
+        "robot.jsonl",
+        "markers.jsonl",
+        "camera/times.txt",
+        "volume.mha",
+        "volume_uncompensated.mha",
+        "replay.toml",
+    ] {
+        let (a, b) = (
+            std::fs::read(runs[0].path().join(name)).unwrap(),
+            std::fs::read(runs[1].path().join(name)).unwrap(),
+        );
+        let differing = a.iter().zip(&b).filter(|(x, y)| x != y).count() + a.len().abs_diff(b.len());
+        eprintln!("{name}: {} bytes, {differing} differ", a.len());
+        assert!(!a.is_empty(), "{name} is empty");
+        assert_eq!(differing, 0, "{name}: {differing} bytes differ between two runs");
+    }
+    let (a, b) = (report(runs[0].path()), report(runs[1].path()));
+    for key in [
+        "outcome",
+        "segments",
+        "frames",
+        "frames_compounded",
+        "timeline",
+        "motions",
+    ] {
+        assert_eq!(a[key], b[key], "report `{key}` differs");
+    }
 }
