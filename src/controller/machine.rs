@@ -22,6 +22,7 @@
 
 use std::collections::VecDeque;
 
+use marus_drivers::recording::{RecordedFrame, SkipReason};
 use marus_drivers::{
     ControlMode, MarkerObservation, RgbdFrame, RobotCommand, RobotState, SafetyViolation, Stamped,
     UltrasoundFrame,
@@ -83,40 +84,7 @@ pub enum Command {
         reference_from_segment: Isometry3<f64>,
     },
     /// Write a frame to the recording (every frame, compounded or not).
-    Record(Box<FrameRecord>),
-}
-
-/// What the controller hands the recorder for one B-mode frame: everything needed to redo the
-/// compounding offline (the recording reader gives it back as `marus_drivers::replay::RecordedFrame`).
-#[derive(Debug, Clone)]
-pub struct FrameRecord {
-    /// The frame as the source delivered it.
-    pub frame: Stamped<UltrasoundFrame>,
-    /// The robot's probe pose at the frame's time, if it could be placed.
-    pub base_from_probe: Option<Isometry3<f64>>,
-    /// The segment it belongs to.
-    pub segment: SegmentId,
-    /// `ImageToReference` with the segment correction applied (object frame at the start), when placed.
-    pub reference_from_image: Option<Matrix4<f64>>,
-    /// Whether it was compounded.
-    pub compounded: bool,
-    /// Why not, when it was not.
-    pub skipped_because: Option<SkipReason>,
-    /// Measured contact force at the frame's time, N.
-    pub contact_force_n: Option<f64>,
-}
-
-/// Why a frame was recorded but not compounded.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SkipReason {
-    /// Taken while not imaging (approach, retract, halted).
-    NotSweeping,
-    /// Taken after the estimated onset of an object motion (or a marker loss) and before the resume.
-    ObjectMoving,
-    /// No robot state close enough in time to place it.
-    NoPose,
-    /// Contact force outside the band.
-    NoContact,
+    Record(Box<RecordedFrame>),
 }
 
 /// The phases of the sweep.
@@ -1197,13 +1165,15 @@ impl SweepController {
                 None => self.log.frames_skipped.push((reason, 1)),
             }
         }
-        out.push(Command::Record(Box::new(FrameRecord {
-            frame,
+        out.push(Command::Record(Box::new(RecordedFrame {
+            time_s: t,
+            image: frame.value.image,
+            probe_from_image: frame.value.probe_from_image,
             base_from_probe,
-            segment,
             reference_from_image,
+            segment,
             compounded,
-            skipped_because,
+            skip_reason: skipped_because,
             contact_force_n,
         })));
     }

@@ -11,7 +11,6 @@ pub mod config;
 pub mod machine;
 pub mod path;
 pub mod pose_history;
-pub mod recorder;
 pub mod runner;
 
 pub use config::ControllerConfig;

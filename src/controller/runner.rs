@@ -3,7 +3,7 @@
 //! commands (robot, live compounding, recording) and lets time pass through a [`Pacing`].
 //!
 //! ```text
-//!   devices --poll--> Event --SweepController::step--> Command --> robot | Compounder | Recorder
+//!   devices --poll--> Event --SweepController::step--> Command --> robot | Compounder | RecordingWriter
 //! ```
 //!
 //! The live [`Compounder`] is created when the first frame is to be compounded, on a box around the
@@ -12,6 +12,7 @@
 
 use std::time::Instant;
 
+use marus_drivers::recording::{RecordingError, RecordingWriter};
 use marus_drivers::settings::{InvalidSetting, at_least, positive};
 use marus_drivers::{MarkerSource, RgbdCamera, RobotArm, UltrasoundSource};
 use marus_engine::compound::{
@@ -23,7 +24,6 @@ use nalgebra::{Isometry3, Matrix4, Point3, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
 use super::machine::{Command, Event, SweepController};
-use super::recorder::{RecordError, Recorder};
 
 /// The devices of one sweep, one per role.
 pub struct Devices<'a> {
@@ -116,7 +116,7 @@ pub enum RunError {
     Compound(#[from] CompoundError),
     /// Recording failed.
     #[error("recording: {0}")]
-    Record(#[from] RecordError),
+    Record(#[from] RecordingError),
 }
 
 /// What a run produced.
@@ -160,7 +160,7 @@ pub fn run_sweep(
     devices: &mut Devices<'_>,
     pacing: &mut dyn Pacing,
     controller: &mut SweepController,
-    recorder: &mut Recorder,
+    recorder: &mut RecordingWriter,
     options: &RunOptions,
     observe: &mut dyn FnMut(&SweepController, f64),
 ) -> Result<RunResult, RunError> {

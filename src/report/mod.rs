@@ -17,12 +17,13 @@ pub mod metrics;
 
 use std::path::Path;
 
+use marus_drivers::recording::SkipReason;
 use marus_engine::Volume;
 use nalgebra::{Isometry3, Point3};
 use serde::Serialize;
 
 use crate::controller::SweepController;
-use crate::controller::machine::{HaltCause, Phase, SkipReason};
+use crate::controller::machine::{HaltCause, Phase};
 use crate::controller::runner::{RunOptions, RunResult};
 use metrics::{
     ErrorSummary, Imaged, VesselMeasurement, VesselSearch, measure_vessel, tangential_distance_to_polyline,
@@ -181,13 +182,16 @@ fn cause_name(cause: HaltCause) -> &'static str {
     }
 }
 
-fn skip_name(reason: SkipReason) -> &'static str {
-    match reason {
-        SkipReason::NotSweeping => "not_sweeping",
-        SkipReason::ObjectMoving => "object_moving",
-        SkipReason::NoPose => "no_pose",
-        SkipReason::NoContact => "no_contact",
+/// The report's key for a skip reason: its name in the recording, spelt in `snake_case` as report.json spells its keys.
+fn skip_key(reason: SkipReason) -> String {
+    let mut key = String::new();
+    for c in reason.name().chars() {
+        if c.is_ascii_uppercase() && !key.is_empty() {
+            key.push('_');
+        }
+        key.push(c.to_ascii_lowercase());
     }
+    key
 }
 
 /// Builds the report of a finished run.
@@ -357,7 +361,7 @@ pub fn build(
         frames_skipped: log
             .frames_skipped
             .iter()
-            .map(|(r, n)| (skip_name(*r).to_string(), *n))
+            .map(|(r, n)| (skip_key(*r), *n))
             .collect(),
         duration_s: match (log.started_s, log.ended_s) {
             (Some(a), Some(b)) => b - a,
@@ -399,4 +403,15 @@ pub fn build(
 pub fn write_json(path: &Path, report: &SweepReport) -> Result<(), String> {
     let text = serde_json::to_string_pretty(report).map_err(|e| e.to_string())?;
     std::fs::write(path, text).map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{SkipReason, skip_key};
+
+    #[test]
+    fn skip_reasons_keep_their_report_json_keys() {
+        let keys: Vec<String> = SkipReason::ALL.into_iter().map(skip_key).collect();
+        assert_eq!(keys, ["not_sweeping", "object_moving", "no_pose", "no_contact"]);
+    }
 }

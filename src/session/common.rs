@@ -2,7 +2,7 @@
 //! the run itself with the devices wrapped in the replay loggers, and the files it leaves.
 //!
 //! ```text
-//!   Devices --LoggingRobot/LoggingMarkers/LoggingCamera--> run_sweep --> recording.igs.mha (Recorder)
+//!   Devices --LoggingRobot/LoggingMarkers/LoggingCamera--> run_sweep --> recording.igs.mha (RecordingWriter)
 //!      |            robot.jsonl, markers.jsonl, camera/                 volume.mha, volume_uncompensated.mha
 //!      |                                                                report.json, report.html
 //!      +--> replay.toml: a SYSTEM.toml with every role `replay` over this folder (`marus sweep --config`)
@@ -12,12 +12,12 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use marus_drivers::Clock;
+use marus_drivers::recording::{RecordingError, RecordingWriter};
 use marus_drivers::replay::{LoggingCamera, LoggingMarkers, LoggingRobot, MarkerLogWriter, RobotLogWriter};
 use marus_drivers::settings::InvalidSetting;
 use marus_engine::io::{VolumeWriteOptions, write_volume};
 use nalgebra::Isometry3;
 
-use crate::controller::recorder::{RecordError, Recorder};
 use crate::controller::runner::{Devices, Pacing, RunOptions, RunResult, run_sweep, uncompensated_volume};
 use crate::controller::{ControllerConfig, SweepController};
 use crate::report::{self, SweepReport, Truth};
@@ -147,7 +147,8 @@ pub fn run_session(
     let out_dir = session.out_dir;
     std::fs::create_dir_all(out_dir).map_err(|e| output_error(out_dir)(e))?;
     let recording_path = out_dir.join("recording.igs.mha");
-    let mut recorder = Recorder::create(&recording_path).map_err(|e| output_error(&recording_path)(e))?;
+    let mut recorder =
+        RecordingWriter::create(&recording_path).map_err(|e| output_error(&recording_path)(e))?;
     let replay_files = ReplayFiles {
         robot_log: out_dir.join("robot.jsonl"),
         marker_log: out_dir.join("markers.jsonl"),
@@ -200,7 +201,7 @@ pub fn run_session(
     let result = result?;
     let recording = match recorded {
         Ok(_) => Some(recording_path),
-        Err(RecordError::Empty) => None,
+        Err(RecordingError::Empty { .. }) => None,
         Err(e) => return Err(output_error(&recording_path)(e)),
     };
     let (report, mut files) = write_outputs(controller, &result, session)?;

@@ -3,7 +3,7 @@
 //!
 //! ```text
 //!   a sweep's output folder                         replay device (role trait)
-//!   recording.igs.mha  (recorder: frames, ProbeToBase, ContactForceN)  -> ReplayUltrasound (UltrasoundSource)
+//!   recording.igs.mha  (RecordingWriter: frames, ProbeToBase, ...)     -> ReplayUltrasound (UltrasoundSource)
 //!   robot.jsonl        (LoggingRobot: every state seen, every command) -> ReplayRobot (RobotArm)
 //!        or the recording's ProbeToBase + ContactForceN at the frame times -> ReplayRobot::from_recording
 //!   markers.jsonl      (LoggingMarkers: every marker set)               -> ReplayMarkers (MarkerSource)
@@ -11,9 +11,7 @@
 //! ```
 //!
 //! # Files
-//! - `recording.igs.mha`: read with the engine's [`read_sequence`](marus_engine::io::read_sequence); the
-//!   per-frame fields are those of the sweep recorder (`ImageToProbe`, `ProbeToBase`, `ImageToReference`,
-//!   `Timestamp`, `SegmentId`, `Compounded`, `SkipReason`, `ContactForceN`); see [`recording`].
+//! - `recording.igs.mha`: the sweep recording; its format, writer, reader and recovery are [`crate::recording`].
 //! - `robot.jsonl`, `markers.jsonl`: JSON lines, one record per line; see [`robot`] and [`markers`].
 //! - `camera/`: `camera.json` (the intrinsics, as `marus plan --intrinsics` reads them), `times.txt` (one
 //!   line `INDEX TIME_S` per frame) and per frame `NNNNNN_rgb.png` (8-bit RGB), `NNNNNN_depth.png`
@@ -31,18 +29,21 @@ pub mod camera;
 mod clock;
 mod jsonl;
 pub mod markers;
-pub mod recording;
 pub mod robot;
+mod ultrasound;
 
 use std::path::PathBuf;
 
 pub use camera::{CameraFolderWriter, LoggingCamera, ReplayCamera};
 pub use clock::{ReplayClock, ReplayTimeline};
 pub use markers::{LoggingMarkers, MarkerLogWriter, ReplayMarkers, read_marker_log};
-pub use recording::{RecordedFrame, Recording, ReplayUltrasound};
 pub use robot::{LoggingRobot, ReplayRobot, RobotLogEntry, RobotLogWriter, read_robot_log};
+pub use ultrasound::ReplayUltrasound;
 
-/// Why a recording, log or camera folder cannot be replayed (or written).
+/// What [`ReplayUltrasound`] and [`ReplayRobot::from_recording`] replay.
+pub use crate::recording::Recording;
+
+/// Why a log, a camera folder or a recording's poses cannot be replayed (or a log written).
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
     /// A file could not be read or written.
@@ -53,21 +54,6 @@ pub enum ReplayError {
         /// What failed.
         #[source]
         source: std::io::Error,
-    },
-    /// The sequence reader refused the recording.
-    #[error(transparent)]
-    Sequence(Box<marus_engine::io::IoError>),
-    /// A frame of the recording lacks a field replay needs, or holds a bad value.
-    #[error("{path}, frame {frame}: `{field}` {problem}")]
-    Frame {
-        /// The recording.
-        path: PathBuf,
-        /// 0-based frame index.
-        frame: usize,
-        /// The per-frame field (PLUS name).
-        field: &'static str,
-        /// What is wrong.
-        problem: String,
     },
     /// A line of a JSON-lines log (or of `times.txt`) is malformed.
     #[error("{path}, line {line}: {problem}")]
@@ -93,12 +79,6 @@ pub enum ReplayError {
         /// What is missing.
         what: String,
     },
-}
-
-impl From<marus_engine::io::IoError> for ReplayError {
-    fn from(e: marus_engine::io::IoError) -> Self {
-        Self::Sequence(Box::new(e))
-    }
 }
 
 pub(crate) fn io_error(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> ReplayError + '_ {

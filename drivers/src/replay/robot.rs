@@ -589,7 +589,7 @@ mod tests {
 
     #[test]
     fn without_a_log_the_recordings_poses_are_replayed_and_the_mode_follows_the_commands() {
-        use crate::replay::recording::names;
+        use crate::recording::names;
         let mut sequence = Sequence::new([4, 3]);
         let image = GrayImage::filled(4, 3, 7).expect("image");
         for i in 0..3 {
@@ -630,7 +630,7 @@ mod tests {
     }
 
     #[test]
-    fn bad_log_lines_and_bad_recordings_name_where() {
+    fn bad_log_lines_name_where() {
         let dir = tempfile::tempdir().expect("tempdir");
         let path = dir.path().join("robot.jsonl");
         let line = |q: &str| {
@@ -656,17 +656,6 @@ mod tests {
             .to_string();
         assert!(
             message.contains("line 1") && message.contains("stopped"),
-            "{message}"
-        );
-
-        let mut sequence = Sequence::new([4, 3]);
-        let image = GrayImage::filled(4, 3, 7).expect("image");
-        sequence.frames.push(SequenceFrame::new(Some(image), Some(0.0)));
-        let message = Recording::from_sequence(&sequence, Path::new("recording.igs.mha"))
-            .expect_err("no ImageToProbe")
-            .to_string();
-        assert!(
-            message.contains("recording.igs.mha, frame 0") && message.contains("ImageToProbeTransform"),
             "{message}"
         );
     }

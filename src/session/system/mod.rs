@@ -624,18 +624,16 @@ impl SystemConfig {
                     .map_err(|e| invalid(key, format!("{}: {e}", file.display())))?;
                 let calib: CalibrationFile = serde_json::from_str(&text)
                     .map_err(|e| invalid(key, format!("{} is not a CALIB.json: {e}", file.display())))?;
-                marus_drivers::replay::recording::rigid_from_matrix(&Matrix4::from_row_slice(
-                    &calib.base_from_camera,
-                ))
-                .ok_or_else(|| {
-                    invalid(
-                        key,
-                        format!(
-                            "{}: `base_from_camera` is not a row-major rigid 4x4",
-                            file.display()
-                        ),
-                    )
-                })?
+                marus_drivers::recording::rigid_from_matrix(&Matrix4::from_row_slice(&calib.base_from_camera))
+                    .ok_or_else(|| {
+                        invalid(
+                            key,
+                            format!(
+                                "{}: `base_from_camera` is not a row-major rigid 4x4",
+                                file.display()
+                            ),
+                        )
+                    })?
             }
             (None, None) => {
                 return Err(invalid("calibration.base_from_camera", "is required".into()));

@@ -1,0 +1,56 @@
+//! Rebuilding a recording from the journal a dead run left.
+
+use std::fs::File;
+use std::io::{BufRead, BufReader, Read};
+use std::path::Path;
+
+use marus_engine::GrayImage;
+use marus_engine::io::{Sequence, write_sequence};
+
+use super::journal::{FRAMES_FILE, JournalEntry, PIXELS_FILE};
+use super::{RecordingError, io_error};
+
+/// Rebuilds the recording `output` from the journal in `partial_dir` (see
+/// [`partial_dir_for`](super::partial_dir_for)); returns the frames written. The journal is left in place.
+pub fn recover(partial_dir: &Path, output: &Path) -> Result<usize, RecordingError> {
+    let journal_path = partial_dir.join(FRAMES_FILE);
+    let pixels_path = partial_dir.join(PIXELS_FILE);
+    let journal = BufReader::new(File::open(&journal_path).map_err(io_error(&journal_path))?);
+    let mut pixels = BufReader::new(File::open(&pixels_path).map_err(io_error(&pixels_path))?);
+    let mut sequence: Option<Sequence> = None;
+    for (i, line) in journal.lines().enumerate() {
+        let line = line.map_err(io_error(&journal_path))?;
+        let journal_error = |problem: String| RecordingError::Journal {
+            path: journal_path.clone(),
+            line: i + 1,
+            problem,
+        };
+        let entry: JournalEntry = match serde_json::from_str(&line) {
+            Ok(entry) => entry,
+            // The last line of a killed run may be cut short: everything before it is kept.
+            Err(_) if line.trim().is_empty() => break,
+            Err(e) => return Err(journal_error(e.to_string())),
+        };
+        if let Some(problem) = entry.problem() {
+            return Err(journal_error(problem));
+        }
+        let mut buffer = vec![0u8; entry.width as usize * entry.height as usize];
+        if pixels.read_exact(&mut buffer).is_err() {
+            break; // pixels of the last frame were not all written
+        }
+        let image =
+            GrayImage::new(entry.width, entry.height, buffer).map_err(|e| journal_error(e.to_string()))?;
+        let sequence = sequence.get_or_insert_with(|| Sequence::new([entry.width, entry.height]));
+        if [entry.width, entry.height] != sequence.image_size {
+            return Err(journal_error(
+                "frame size changed within the recording".to_string(),
+            ));
+        }
+        sequence.frames.push(entry.sequence_frame(image));
+    }
+    let sequence = sequence.ok_or_else(|| RecordingError::Empty {
+        path: partial_dir.to_path_buf(),
+    })?;
+    write_sequence(output, &sequence, true)?;
+    Ok(sequence.frames.len())
+}
