@@ -190,6 +190,13 @@ fn recovery_keeps_every_frame_before_a_cut_short_end() {
         assert_eq!(recover(&journal, &output).expect("recover"), kept, "{name}");
         Recording::read(&output).expect("read").frames
     };
+    // Killed while writing the last journal line: its pixels are there, its entry is cut short.
+    std::fs::write(journal.join("frames.jsonl"), &entries[..entries.len() - 40]).expect("write");
+    let recovered = read_recovered("line.igs.mha");
+    assert_eq!(
+        recovered.last().map(|f| f.time_s),
+        Some(frames()[kept - 1].time_s)
+    );
     // Killed while writing the last frame's pixels: its entry is not written yet.
     let complete_lines: String = entries.lines().take(kept).flat_map(|l| [l, "\n"]).collect();
     std::fs::write(journal.join("frames.jsonl"), complete_lines).expect("write");
