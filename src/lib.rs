@@ -1,9 +1,11 @@
-//! marus: motion-aware robotic 3D ultrasound. This crate holds the sweep controller ([`controller`]), the
-//! sweep report ([`report`]), complete sweeps on concrete devices ([`session`]) and the paper's
-//! experiments on the digital twin ([`experiment`]); the `marus` binary (`src/main.rs`) is its
+//! marus: motion-aware robotic 3D ultrasound. This crate holds the sweep controller ([`controller`], a pure
+//! state machine), the loop that runs it on devices with the live volume and the recording
+//! ([`runner`]), the sweep report ([`report`]), complete sweeps on concrete devices ([`session`]) and the
+//! paper's experiments on the digital twin ([`experiment`]); the `marus` binary (`src/main.rs`) is its
 //! command-line interface.
 
 pub mod controller;
 pub mod experiment;
 pub mod report;
+pub mod runner;
 pub mod session;

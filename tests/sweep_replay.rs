@@ -13,7 +13,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use marus::controller::runner::RunOptions;
+use marus::runner::RunOptions;
 use marus::session::twin::{TwinOptions, run_twin_sweep};
 use marus_drivers::sim::Scenario;
 use marus_drivers::sim::scenario::MotionSpec;

@@ -8,8 +8,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use marus::controller::runner::RunOptions;
 use marus::report::SweepReport;
+use marus::runner::RunOptions;
 use marus::session::twin::{TwinOptions, TwinSweep, run_twin_sweep};
 use marus_drivers::sim::scenario::MotionSpec;
 use marus_drivers::sim::{MarkerOcclusion, Scenario};

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
 use indicatif::{ProgressBar, ProgressStyle};
-use marus::controller::runner::RunOptions;
+use marus::runner::RunOptions;
 use marus::session::system::{RunOverrides, run_system};
 use marus::session::twin::{TwinOptions, run_twin_sweep};
 use marus_drivers::sim::Scenario;

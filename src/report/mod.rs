@@ -24,7 +24,7 @@ use serde::Serialize;
 
 use crate::controller::SweepController;
 use crate::controller::machine::{HaltCause, Phase};
-use crate::controller::runner::{RunOptions, RunResult};
+use crate::runner::{RunOptions, RunResult};
 use metrics::{
     ErrorSummary, Imaged, VesselMeasurement, VesselSearch, measure_vessel, tangential_distance_to_polyline,
 };

@@ -18,9 +18,9 @@ use marus_drivers::settings::InvalidSetting;
 use marus_engine::io::{VolumeWriteOptions, write_volume};
 use nalgebra::Isometry3;
 
-use crate::controller::runner::{Devices, Pacing, RunOptions, RunResult, run_sweep, uncompensated_volume};
 use crate::controller::{ControllerConfig, SweepController};
 use crate::report::{self, SweepReport, Truth};
+use crate::runner::{Devices, Pacing, RunOptions, RunResult, run_sweep, uncompensated_volume};
 
 /// Why a sweep session could not be run (a sweep that aborts is not an error: see the report).
 #[derive(Debug, thiserror::Error)]
@@ -51,7 +51,7 @@ pub enum SessionError {
     },
     /// The run failed.
     #[error(transparent)]
-    Run(#[from] crate::controller::runner::RunError),
+    Run(#[from] crate::runner::RunError),
     /// Writing an output failed.
     #[error("writing {path}: {source}")]
     Output {

@@ -28,9 +28,9 @@ use serde::Deserialize as _;
 
 pub use super::common::{SessionError, SweepFiles};
 use super::common::{SessionRun, run_session};
-use crate::controller::runner::{Devices, Pacing, RunOptions};
 use crate::controller::{ControllerConfig, SweepController};
 use crate::report::{SweepReport, Truth};
+use crate::runner::{Devices, Pacing, RunOptions};
 
 impl Truth for SimHandle {
     fn base_from_object(&self, t_s: f64) -> Isometry3<f64> {

@@ -18,7 +18,7 @@ use marus_pipeline::CameraIntrinsics;
 use marus_pipeline::markers::{MarkerParams, detect_markers};
 
 use super::{CameraDriver, MarkersDriver, RobotDriver, SystemConfig, SystemConfigError, UltrasoundDriver};
-use crate::controller::runner::Pacing;
+use crate::runner::Pacing;
 use crate::session::common::{ErrorSource, SessionError};
 
 /// Passive markers detected in every IR frame of an RGB-D camera (the real system's marker source: a

@@ -46,7 +46,7 @@ pub use run::{RunOverrides, run_system};
 
 use super::common::SessionRun;
 use crate::controller::ControllerConfig;
-use crate::controller::runner::RunOptions;
+use crate::runner::RunOptions;
 
 /// Why a `SYSTEM.toml` cannot be used.
 #[derive(Debug, thiserror::Error)]

@@ -10,7 +10,7 @@ use marus_engine::compound::{BackendChoice, Method};
 use super::devices::device_error;
 use super::{SystemConfig, SystemConfigError};
 use crate::controller::SweepController;
-use crate::controller::runner::{Devices, RunOptions};
+use crate::runner::{Devices, RunOptions};
 use crate::session::common::{SessionError, SessionOutcome, SessionRun, run_session};
 use crate::session::twin::{TwinOptions, run_twin_sweep};
 

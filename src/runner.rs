@@ -23,7 +23,7 @@ use marus_engine::{BackendInfo, SegmentId, TrackedFrame, Volume, VolumeGeometry}
 use nalgebra::{Isometry3, Matrix4, Point3, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
-use super::machine::{Command, Event, SweepController};
+use crate::controller::{Command, Event, SweepController};
 
 /// The devices of one sweep, one per role.
 pub struct Devices<'a> {

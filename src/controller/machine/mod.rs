@@ -1,0 +1,415 @@
+//! The sweep controller: a pure, clock-driven state machine. `step(event, now)` takes one device
+//! message (or a tick) and returns the commands to carry out; it does no I/O, so tests drive it on a
+//! simulated clock, deterministically and faster than real time.
+//!
+//! ```text
+//!  Planning --plan + marker reference--> Approach(lift? -> transit -> descend) --contact--> Sweep --end--> Finishing -> Done
+//!                                            ^                                            |
+//!                                            |  resume at the breakpoint (new segment)     | motion / markers lost / stale state
+//!                                            +------------ Halted <------------------------+
+//!                                                             | registration rejected, not still, safety
+//!                                                             v
+//!                                                          Aborted
+//! ```
+//!
+//! Frames: each B-mode frame is placed with the robot pose at its own acquisition time
+//! (`base_from_image = base_from_probe(t) * probe_from_image`) and held back for
+//! [`ControllerConfig::holdback_s`] so that frames taken between the onset of an object motion and its
+//! detection are withheld. Segment `k` (the part after the `k`-th re-registration) is compounded with
+//! the correction `reference_from_segment_k = object_from_base * inverse(M_k)`, where `M_k` is the
+//! object's motion (base frame) composed over the re-registrations: every part lands in the object frame
+//! at the start of the sweep.
+
+use std::collections::VecDeque;
+
+use marus_drivers::recording::{RecordedFrame, SkipReason};
+use marus_drivers::{MarkerObservation, RgbdFrame, RobotCommand, RobotState, Stamped, UltrasoundFrame};
+use marus_engine::{SegmentId, TrackedFrame};
+use marus_pipeline::CameraIntrinsics;
+use marus_pipeline::monitor::Monitor;
+use marus_pipeline::planning::SweepPlan;
+use marus_pipeline::registration::Decision;
+use marus_pipeline::vision::DetectedPath;
+use nalgebra::{Isometry3, Matrix4, Point3};
+
+use super::config::ControllerConfig;
+use super::path::SweepPath;
+use super::pose_history::PoseHistory;
+
+mod frames;
+mod monitoring;
+mod planning;
+mod robot;
+
+pub use monitoring::sweep_monitor;
+
+/// Robot states in a row that must read a reversed contact force before the sweep is stopped for it.
+pub const FORCE_SIGN_SAMPLES: u32 = 3;
+/// How far the probe must have moved along its axis since the descent started before the sign of the
+/// axial force is judged, mm (contact cannot build up before the probe moves into the tissue).
+pub const FORCE_SIGN_MIN_ADVANCE_MM: f64 = 0.5;
+
+/// What the controller reacts to.
+#[derive(Debug, Clone)]
+pub enum Event {
+    /// Time passed (the runner ticks the controller even when no device spoke).
+    Tick,
+    /// A robot state.
+    Robot(Stamped<RobotState>),
+    /// A marker set from the marker source.
+    Markers(Stamped<Vec<MarkerObservation>>),
+    /// An RGB-D frame (used for planning).
+    Camera(Box<Stamped<RgbdFrame>>),
+    /// A B-mode frame.
+    Ultrasound(Box<Stamped<UltrasoundFrame>>),
+    /// A device failed in a way the runner could not recover from.
+    DeviceFault {
+        /// Which device, and what happened.
+        message: String,
+    },
+}
+
+/// What the runner must do.
+#[derive(Debug, Clone)]
+pub enum Command {
+    /// Send a motion command to the robot (already checked against the safety envelope).
+    Robot(RobotCommand),
+    /// Halt the robot now.
+    StopRobot,
+    /// Add a frame (segment-local pose, `reference_from_image` = `base_from_image`) to the compounder.
+    Compound(TrackedFrame),
+    /// Set the correction of a segment in the compounder.
+    SetSegmentCorrection {
+        /// The segment.
+        segment: SegmentId,
+        /// Segment-local (base) coordinates -> the volume's reference (object frame at the start).
+        reference_from_segment: Isometry3<f64>,
+    },
+    /// Write a frame to the recording (every frame, compounded or not).
+    Record(Box<RecordedFrame>),
+}
+
+/// The phases of the sweep.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Phase {
+    /// Waiting for a camera frame to plan from, then for the marker reference.
+    Planning,
+    /// Moving onto the path at arc length `s_mm`.
+    Approach {
+        /// Where on the path, mm.
+        s_mm: f64,
+        /// Which part of the approach.
+        stage: ApproachStage,
+    },
+    /// Imaging along the path.
+    Sweep,
+    /// The robot is halted and the controller waits for the monitor's verdict.
+    Halted(HaltCause),
+    /// The end of the path was reached; retracting.
+    Finishing,
+    /// Finished, probe retracted.
+    Done,
+    /// Ended early; the reason is in [`SweepLog::abort_reason`].
+    Aborted,
+}
+
+/// The stages of moving onto the path.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ApproachStage {
+    /// Lifting the probe off the surface along its axis.
+    Lift,
+    /// Moving in free space to above the target point.
+    Transit,
+    /// Descending in force mode until the contact force holds.
+    Descend,
+}
+
+/// Why the robot was halted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HaltCause {
+    /// An end marker moved beyond the threshold.
+    Motion,
+    /// Markers (or the whole camera) not seen.
+    MarkersLost,
+    /// The robot state is stale.
+    StaleRobot,
+}
+
+/// One object motion and how the controller handled it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MotionRecord {
+    /// What stopped the sweep.
+    pub cause: HaltCause,
+    /// Estimated start of the motion (or of the marker loss), s.
+    pub onset_s: f64,
+    /// When it was detected, s.
+    pub detected_s: f64,
+    /// When the robot reported standing still after the stop, s.
+    pub halted_s: Option<f64>,
+    /// When the object was found still and re-registered, s.
+    pub reregistered_s: Option<f64>,
+    /// The re-registration's `e_mc`, mm.
+    pub e_mc_mm: Option<f64>,
+    /// The paper's Eq. 6 on the last marker, mm.
+    pub e_mc_paper_mm: Option<f64>,
+    /// Expected registration error on the remaining path, mm.
+    pub expected_path_error_mm: Option<f64>,
+    /// Markers left out of the fit (slipped).
+    pub excluded_markers: Vec<usize>,
+    /// The estimated motion, base frame (`after_from_before`).
+    pub after_from_before_base: Option<Isometry3<f64>>,
+    /// Resume or abort (None while undecided or when the sweep ended otherwise).
+    pub decision: Option<Decision>,
+    /// Path position at the onset (the breakpoint), mm.
+    pub breakpoint_mm: f64,
+    /// Probe positions of the path still to sweep when the motion began (base frame, every 5 mm), for
+    /// measuring how well the path was re-registered.
+    pub remaining_path_base_mm: Vec<Point3<f64>>,
+}
+
+/// What happened during the sweep, for the report.
+#[derive(Debug, Clone, Default)]
+pub struct SweepLog {
+    /// The vision result the sweep was planned from (camera frame).
+    pub vision: Option<DetectedPath>,
+    /// The planned sweep (camera frame).
+    pub plan: Option<SweepPlan>,
+    /// The camera frame the sweep was planned from.
+    pub planning_frame: Option<RgbdFrame>,
+    /// The planned path in the base frame at the start.
+    pub initial_path: Option<SweepPath>,
+    /// Marker-source ids of the markers, and of the two end markers.
+    pub marker_ids: Vec<u32>,
+    /// See `marker_ids`.
+    pub end_marker_ids: Vec<u32>,
+    /// Motions (and marker losses) in order.
+    pub motions: Vec<MotionRecord>,
+    /// Frames received, compounded, and skipped per reason.
+    pub frames_received: usize,
+    /// See `frames_received`.
+    pub frames_compounded: usize,
+    /// See `frames_received`.
+    pub frames_skipped: Vec<(SkipReason, usize)>,
+    /// Measured probe positions (base) while imaging, with the segment and path position.
+    pub executed: Vec<ExecutedSample>,
+    /// Why the sweep was aborted.
+    pub abort_reason: Option<String>,
+    /// Segments used (the last segment id + 1).
+    pub segments: u32,
+    /// Notable events (phase changes, monitor verdicts) with their times, for the report and debugging.
+    pub timeline: Vec<(f64, String)>,
+    /// Time the sweep started and ended (Done/Aborted), s.
+    pub started_s: Option<f64>,
+    /// See `started_s`.
+    pub ended_s: Option<f64>,
+}
+
+/// A measured probe position while imaging.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExecutedSample {
+    /// Time, s.
+    pub time_s: f64,
+    /// Probe tip in the base frame, mm.
+    pub position_base_mm: Point3<f64>,
+    /// Segment.
+    pub segment: SegmentId,
+    /// Path position, mm.
+    pub s_mm: f64,
+}
+
+/// The controller's progress, for a progress display.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Status {
+    /// Phase name.
+    pub phase: &'static str,
+    /// Fraction of the path done.
+    pub progress: f64,
+    /// Current segment.
+    pub segment: SegmentId,
+    /// Frames compounded so far.
+    pub frames_compounded: usize,
+}
+
+#[derive(Debug, Clone)]
+struct PendingFrame {
+    frame: Stamped<UltrasoundFrame>,
+    imaging: bool,
+    segment: SegmentId,
+}
+
+/// The motion-aware sweep controller.
+#[derive(Debug)]
+pub struct SweepController {
+    config: ControllerConfig,
+    camera: CameraIntrinsics,
+    base_from_camera: Isometry3<f64>,
+    object_from_base: Isometry3<f64>,
+    phase: Phase,
+    path: Option<SweepPath>,
+    monitor: Option<Monitor>,
+    /// Motion of the object since the start, base frame: `base_from_object_now = motion * base_from_object_start`.
+    motion_base: Isometry3<f64>,
+    segment: SegmentId,
+    /// Commanded and measured path positions while sweeping, mm.
+    s_command_mm: f64,
+    s_measured_mm: f64,
+    last_command_s: Option<f64>,
+    progress_history: VecDeque<(f64, f64)>,
+    contact_since_s: Option<f64>,
+    /// The probe pose where the current descent started (for the contact-force sign check).
+    descent_start: Option<Isometry3<f64>>,
+    /// Consecutive robot states of this descent whose axial force reads as a reaction (see
+    /// [`FORCE_SIGN_SAMPLES`]).
+    reversed_force_samples: u32,
+    /// The contact force's sign was seen to be right during a descent (logged once).
+    force_sign_confirmed: bool,
+    /// Where the current lift/retract move goes (fixed when it starts).
+    lift_target: Option<Isometry3<f64>>,
+    /// The probe was lifted while halted so the camera sees the markers again.
+    view_lifted: bool,
+    stop_requested_s: Option<f64>,
+    poses: PoseHistory,
+    forces: VecDeque<(f64, f64)>,
+    latest_state: Option<Stamped<RobotState>>,
+    last_marker_s: Option<f64>,
+    stale_since_s: Option<f64>,
+    /// Acquisition times from which frames must not be compounded, until the next resume.
+    withheld_from_s: Option<f64>,
+    pending: VecDeque<PendingFrame>,
+    probe_from_image: Option<Matrix4<f64>>,
+    planning_failures: usize,
+    log: SweepLog,
+}
+
+impl SweepController {
+    /// A controller for a camera with `camera` intrinsics at `base_from_camera` (hand-eye calibration);
+    /// the volume is compounded in the object frame given by `object_from_base` at the start.
+    pub fn new(
+        config: ControllerConfig,
+        camera: CameraIntrinsics,
+        base_from_camera: Isometry3<f64>,
+        object_from_base: Isometry3<f64>,
+    ) -> Self {
+        Self {
+            config,
+            camera,
+            base_from_camera,
+            object_from_base,
+            phase: Phase::Planning,
+            path: None,
+            monitor: None,
+            motion_base: Isometry3::identity(),
+            segment: 0,
+            s_command_mm: 0.0,
+            s_measured_mm: 0.0,
+            last_command_s: None,
+            progress_history: VecDeque::new(),
+            contact_since_s: None,
+            descent_start: None,
+            reversed_force_samples: 0,
+            force_sign_confirmed: false,
+            lift_target: None,
+            view_lifted: false,
+            stop_requested_s: None,
+            poses: PoseHistory::new(10.0),
+            forces: VecDeque::new(),
+            latest_state: None,
+            last_marker_s: None,
+            stale_since_s: None,
+            withheld_from_s: None,
+            pending: VecDeque::new(),
+            probe_from_image: None,
+            planning_failures: 0,
+            log: SweepLog {
+                segments: 1,
+                ..SweepLog::default()
+            },
+        }
+    }
+
+    /// The current phase.
+    pub fn phase(&self) -> &Phase {
+        &self.phase
+    }
+
+    /// Whether the sweep has ended (done or aborted).
+    pub fn finished(&self) -> bool {
+        matches!(self.phase, Phase::Done | Phase::Aborted)
+    }
+
+    /// What happened so far.
+    pub fn log(&self) -> &SweepLog {
+        &self.log
+    }
+
+    /// The current (possibly re-registered) path in the base frame.
+    pub fn path(&self) -> Option<&SweepPath> {
+        self.path.as_ref()
+    }
+
+    /// The correction of the current segment: segment-local base coordinates -> object frame at the start.
+    pub fn segment_correction(&self) -> Isometry3<f64> {
+        self.object_from_base * self.motion_base.inverse()
+    }
+
+    /// The camera intrinsics the controller plans with.
+    pub fn camera(&self) -> &CameraIntrinsics {
+        &self.camera
+    }
+
+    /// Whether the controller needs a camera frame (planning); the runner polls the camera only then,
+    /// since rendering or transferring RGB-D frames is expensive.
+    pub fn wants_camera(&self) -> bool {
+        self.phase == Phase::Planning && self.path.is_none()
+    }
+
+    /// The probe calibration of the newest B-mode frame.
+    pub fn probe_from_image(&self) -> Option<Matrix4<f64>> {
+        self.probe_from_image
+    }
+
+    /// Progress for a display.
+    pub fn status(&self) -> Status {
+        let progress = self.path.as_ref().map_or(0.0, |p| {
+            ((self.s_measured_mm - p.start_mm()) / (p.end_mm() - p.start_mm())).clamp(0.0, 1.0)
+        });
+        Status {
+            phase: match self.phase {
+                Phase::Planning => "planning",
+                Phase::Approach { .. } => "approach",
+                Phase::Sweep => "sweep",
+                Phase::Halted(HaltCause::Motion) => "halted: object moved",
+                Phase::Halted(HaltCause::MarkersLost) => "halted: markers lost",
+                Phase::Halted(HaltCause::StaleRobot) => "halted: robot silent",
+                Phase::Finishing => "retract",
+                Phase::Done => "done",
+                Phase::Aborted => "aborted",
+            },
+            progress,
+            segment: self.segment,
+            frames_compounded: self.log.frames_compounded,
+        }
+    }
+
+    /// Takes one event at time `now_s` (system clock) and returns the commands to carry out.
+    pub fn step(&mut self, event: Event, now_s: f64) -> Vec<Command> {
+        let mut out = Vec::new();
+        self.log.started_s.get_or_insert(now_s);
+        let phase_before = self.phase.clone();
+        match event {
+            Event::Tick => self.on_tick(now_s, &mut out),
+            Event::Robot(state) => self.on_robot(state, now_s, &mut out),
+            Event::Markers(markers) => self.on_markers(&markers, &mut out),
+            Event::Camera(frame) => self.on_camera(*frame, now_s, &mut out),
+            Event::Ultrasound(frame) => self.on_ultrasound(*frame),
+            Event::DeviceFault { message } => self.abort(format!("device fault: {message}"), now_s, &mut out),
+        }
+        self.release_frames(now_s, &mut out);
+        if self.phase != phase_before {
+            self.log
+                .timeline
+                .push((now_s, format!("phase {:?} -> {:?}", phase_before, self.phase)));
+        }
+        out
+    }
+}
