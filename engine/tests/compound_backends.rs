@@ -8,6 +8,8 @@
 
 #![allow(clippy::unwrap_used, clippy::too_many_lines, missing_docs)]
 
+mod support;
+
 use std::sync::atomic::AtomicU32;
 
 use marus_engine::backend::unpack_slabs;
@@ -23,6 +25,7 @@ use marus_engine::cpu::{compound_elect, compound_splat};
 use marus_engine::layout::{FillParams, SplatParams, VnnParams};
 use marus_engine::{GrayImage, TrackedFrame, Volume, VolumeGeometry};
 use nalgebra::{Isometry3, Matrix4, Translation3, UnitQuaternion, Vector3};
+use support::gpu_available;
 
 const SPHERE_CENTRE_MM: [f64; 3] = [12.0, 10.0, 10.0];
 const SPHERE_RADIUS_MM: f64 = 5.0;
@@ -73,18 +76,6 @@ fn geometry(spacing_mm: f64) -> VolumeGeometry {
         (18.0 / spacing_mm) as u32,
     ];
     VolumeGeometry::new(Vector3::new(0.0, -1.0, 1.0), Vector3::repeat(spacing_mm), dims).unwrap()
-}
-
-fn gpu_available(test: &str) -> bool {
-    let ok = marus_engine::gpu::GpuKernels::new().is_ok();
-    if !ok {
-        assert!(
-            std::env::var_os("MARUS_REQUIRE_GPU").is_none(),
-            "{test}: MARUS_REQUIRE_GPU is set but no wgpu adapter exists"
-        );
-        println!("{test}: GPU part skipped: no wgpu adapter on this machine");
-    }
-    ok
 }
 
 fn backends(test: &str) -> Vec<BackendChoice> {

@@ -67,9 +67,9 @@ def test_compound_plus_reproduces_plus(plus_dir, config, reference):
     within = (difference <= 2).mean()
     exact = (difference == 0).mean()
     print(f"{config}: {within:.5f} of {difference.size} voxels within 2 grey levels, {exact:.5f} exact")
-    # IGSIO's regression tolerance is 2 grey levels per voxel (tests/plus_conformance.rs accepts 99% of
-    # the voxels within it); held to more here: 99.9% within 2 and 99% identical (measured: 100% within
-    # 2 for all three configs; 99.45%, 100% and 100% identical).
+    # IGSIO's regression tolerance is 2 grey levels per voxel (engine/tests/plus_conformance.rs accepts
+    # 99% of the voxels within it); held to more here: 99.9% within 2 and 99% identical (measured: 100%
+    # within 2 for all three configs; 99.45%, 100% and 100% identical).
     assert within >= 0.999 and exact >= 0.99
     comparison = marus.compare(volume, expected)
     assert comparison.within_tolerance_all == pytest.approx(within, abs=1e-12)

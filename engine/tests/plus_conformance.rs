@@ -18,27 +18,16 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod support;
+
 use std::path::PathBuf;
 
 use marus_engine::compound::{BackendChoice, CompoundConfig, CompounderOptions, compound, plus_geometry};
 use marus_engine::io::{ReadLimits, frames_from_sequence, read_plus_config, read_sequence, read_volume};
+use support::gpu_available;
 
 fn shared(rel: &str) -> PathBuf {
     marus_testdata::plus_file(rel)
-}
-
-/// Whether a GPU (or wgpu's CPU fallback) adapter must be used; without one, skip only when
-/// `MARUS_REQUIRE_GPU` is unset.
-fn gpu_available(test: &str) -> bool {
-    let ok = marus_engine::gpu::GpuKernels::new().is_ok();
-    if !ok {
-        assert!(
-            std::env::var_os("MARUS_REQUIRE_GPU").is_none(),
-            "{test}: MARUS_REQUIRE_GPU is set but no wgpu adapter exists"
-        );
-        println!("{test}: skipped on the GPU backend: no wgpu adapter on this machine");
-    }
-    ok
 }
 
 /// Compounds one PLUS case and compares it with PLUS's reference volume (at least 99 % of voxels within
