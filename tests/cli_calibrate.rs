@@ -2,32 +2,13 @@
 //! `opencv` feature) chessboard and `ArUco` images rendered with a known camera pose.
 #![allow(clippy::unwrap_used)]
 
+mod support;
+
 use std::path::Path;
-use std::process::Command;
 
-use nalgebra::{Isometry3, Matrix4, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde_json::{Value, json};
-
-fn marus(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_marus"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn as_json(points: &[Point3<f64>]) -> Value {
-    Value::Array(points.iter().map(|p| json!([p.x, p.y, p.z])).collect())
-}
-
-fn transform(result: &Value, key: &str) -> Isometry3<f64> {
-    let values: Vec<f64> = result[key]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
-    nalgebra::try_convert(Matrix4::from_row_slice(&values)).unwrap()
-}
+use support::{isometry, marus, points_json};
 
 /// A camera 850 mm above the table, looking down with a small tilt.
 fn base_from_camera() -> Isometry3<f64> {
@@ -82,13 +63,13 @@ fn pairs_with_noise_and_an_outlier() {
     base_with_outlier[7] += Vector3::new(18.0, -10.0, 6.0);
     let (out, result) = calibrate(
         dir.path(),
-        &json!({"camera_mm": as_json(&camera), "base_mm": as_json(&base_with_outlier)}),
+        &json!({"camera_mm": points_json(&camera), "base_mm": points_json(&base_with_outlier)}),
     );
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let result = result.unwrap();
     assert_eq!(result["excluded"], json!([7]));
     assert_eq!(result["residuals_mm"].as_array().unwrap().len(), 12);
-    let estimate = transform(&result, "base_from_camera");
+    let estimate = isometry(&result, "base_from_camera");
     let worst = base
         .iter()
         .map(|p| (estimate * (truth.inverse() * p) - p).norm())
@@ -211,7 +192,7 @@ mod with_opencv {
                     base_from_board * nearest
                 })
                 .collect();
-            views.push(json!({"corners": touched, "base_mm": as_json(&base_mm)}));
+            views.push(json!({"corners": touched, "base_mm": points_json(&base_mm)}));
         }
         let board_path = dir.path().join("board.json");
         std::fs::write(
@@ -255,7 +236,7 @@ mod with_opencv {
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         let result: Value = serde_json::from_str(&std::fs::read_to_string(&output).unwrap()).unwrap();
         assert_eq!(result["pair_count"], 8);
-        let estimate = transform(&result, "base_from_camera");
+        let estimate = isometry(&result, "base_from_camera");
         let at_boards = boards
             .iter()
             .map(|b| {
@@ -269,7 +250,7 @@ mod with_opencv {
             at_boards < 1.0 && rotation_deg < 0.3,
             "{at_boards} {rotation_deg}"
         );
-        let aruco = transform(&result, "base_from_aruco");
+        let aruco = isometry(&result, "base_from_aruco");
         let aruco_mm = (aruco.translation.vector - base_from_aruco.translation.vector).norm();
         assert!(aruco_mm < 3.0, "{aruco_mm}");
 

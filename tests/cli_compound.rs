@@ -4,20 +4,14 @@
 
 #![allow(clippy::unwrap_used)]
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod support;
 
-use marus_engine::io::{ReadLimits, read_volume};
+use std::path::{Path, PathBuf};
+
+use support::{marus, marus_command, printed, volume};
 
 fn shared(rel: &str) -> PathBuf {
     marus_testdata::plus_file(rel)
-}
-
-fn marus(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_marus"))
-        .args(args)
-        .output()
-        .unwrap()
 }
 
 fn path(p: &Path) -> &str {
@@ -30,8 +24,8 @@ const NN_MEAN: &str = "config/PlusDeviceSet_VolumeReconstructionOnly_SpinePhanto
 /// Same geometry as PLUS's `NNMEAN` volume and at least 99 % of the voxels within +-2 grey levels of it
 /// (IGSIO's regression tolerance).
 fn assert_matches_plus_nn_mean(output: &Path) {
-    let got = read_volume(output, &ReadLimits::default()).unwrap();
-    let want = read_volume(&shared(marus_testdata::NN_MEAN_REFERENCE), &ReadLimits::default()).unwrap();
+    let got = volume(output);
+    let want = volume(&shared(marus_testdata::NN_MEAN_REFERENCE));
     assert_eq!(got.geometry.dims, want.geometry.dims);
     assert!((got.geometry.origin_mm - want.geometry.origin_mm).amax() < 1e-3);
     assert!((got.geometry.spacing_mm - want.geometry.spacing_mm).amax() < 1e-9);
@@ -70,11 +64,7 @@ fn the_readme_compound_example_runs_as_written() {
     let output = dir.path().join("spine.mha");
     let at = args.iter().position(|a| a == "--output").unwrap() + 1;
     args[at] = path(&output).to_string();
-    let out = Command::new(env!("CARGO_BIN_EXE_marus"))
-        .args(&args)
-        .current_dir(root)
-        .output()
-        .unwrap();
+    let out = marus_command().args(&args).current_dir(root).output().unwrap();
     assert!(
         out.status.success(),
         "{line}: {}",
@@ -101,11 +91,7 @@ fn compound_reproduces_plus_on_its_regression_case() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_matches_plus_nn_mean(&output);
     // The CLI says which backend and adapter it used.
-    let said = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let said = printed(&out);
     assert!(said.to_lowercase().contains("cpu"), "{said}");
 }
 
@@ -136,8 +122,8 @@ fn flags_override_the_config_and_nrrd_is_written() {
             String::from_utf8_lossy(&out.stderr)
         );
     }
-    let pnn = read_volume(&pnn, &ReadLimits::default()).unwrap();
-    let vnn = read_volume(&vnn, &ReadLimits::default()).unwrap();
+    let pnn = volume(&pnn);
+    let vnn = volume(&vnn);
     // --spacing replaces the config's 0.5 mm on every axis.
     for volume in [&pnn, &vnn] {
         assert!((volume.geometry.spacing_mm.map(|s| (s - 0.8).abs())).amax() < 1e-9);

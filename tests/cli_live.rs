@@ -9,10 +9,10 @@
 #![allow(clippy::unwrap_used)]
 
 #[path = "../drivers/tests/peers/support.rs"]
+mod peers;
 mod support;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use marus_drivers::igtl::ImageMatrix;
 use marus_engine::Volume;
@@ -20,24 +20,19 @@ use marus_engine::compound::{
     BackendChoice, CompoundConfig, Compounder, CompounderOptions, GeometrySpec, plus_auto_geometry,
     plus_geometry,
 };
-use marus_engine::io::{ReadLimits, frames_from_sequence, read_plus_config, read_sequence, read_volume};
+use marus_engine::io::{ReadLimits, frames_from_sequence, read_plus_config, read_sequence};
 use nalgebra::Vector4;
-use support::{Peer, free_port};
+use peers::{Peer, free_port};
+use support::{marus, printed, volume, voxel_difference};
 
 fn shared_plus() -> PathBuf {
     marus_testdata::plus_dir()
 }
 
-fn marus(args: &[&str]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_marus"))
-        .args(args)
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+/// Runs `marus ARGS`, which must succeed; returns what it printed.
+fn marus_succeeds(args: &[&str]) -> String {
+    let out = marus(args);
+    let text = printed(&out);
     assert!(out.status.success(), "marus {args:?} failed:\n{text}");
     text
 }
@@ -45,7 +40,7 @@ fn marus(args: &[&str]) -> String {
 fn compound_reference(dir: &Path) -> Volume {
     let plus = shared_plus();
     let out = dir.join("compound.mha");
-    marus(&[
+    marus_succeeds(&[
         "compound",
         "--input",
         plus.join("SpinePhantomFreehand.igs.mha").to_str().unwrap(),
@@ -58,7 +53,7 @@ fn compound_reference(dir: &Path) -> Volume {
         "--output",
         out.to_str().unwrap(),
     ]);
-    read_volume(&out, &ReadLimits::default()).unwrap()
+    volume(&out)
 }
 
 /// A PLUS Server playback of the sequence with the `NN_MEAN` config in `mode` at 40 frames/s, listening.
@@ -102,8 +97,8 @@ fn live(dir: &Path, mode: &str, extra: &[&str]) -> (Volume, String) {
         "cpu",
     ];
     args.extend_from_slice(extra);
-    let report = marus(&args);
-    (read_volume(&out, &ReadLimits::default()).unwrap(), report)
+    let report = marus_succeeds(&args);
+    (volume(&out), report)
 }
 
 /// `marus compound`'s pipeline on the file's frames with each `ImageToReference` rounded the way it travels
@@ -163,15 +158,7 @@ fn compare(a: &Volume, b: &Volume) -> (usize, u8) {
     let origin_error = (a.geometry.origin_mm - b.geometry.origin_mm).norm();
     assert!(origin_error < 1e-3, "origins differ by {origin_error} mm");
     assert!((a.geometry.spacing_mm - b.geometry.spacing_mm).norm() < 1e-9);
-    let mut differ = 0;
-    let mut worst = 0u8;
-    for (x, y) in a.voxels.iter().zip(&b.voxels) {
-        if x != y {
-            differ += 1;
-            worst = worst.max(x.abs_diff(*y));
-        }
-    }
-    (differ, worst)
+    voxel_difference(a, b)
 }
 
 #[test]
@@ -260,10 +247,7 @@ fn check_lists_what_the_sender_sends_and_names_the_missing_image_device() {
         // All 21 frames (0.5 s at 40 Hz) arrive well within the 6 s the check listens.
         let mut args = vec!["live", "--check", "--connect", &connect, "--seconds", "6"];
         args.extend_from_slice(extra);
-        let out = Command::new(env!("CARGO_BIN_EXE_marus"))
-            .args(&args)
-            .output()
-            .unwrap();
+        let out = marus(&args);
         peer.wait_for("done");
         let stdout = String::from_utf8_lossy(&out.stdout).to_string();
         (

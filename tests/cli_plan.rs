@@ -5,8 +5,9 @@
 //! not use.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod support;
+
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use marus_pipeline::CameraIntrinsics;
 use marus_pipeline::images::image::{GrayImage, Luma};
@@ -17,6 +18,7 @@ use nalgebra::{Matrix3, Point3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::Value;
+use support::marus_command;
 
 struct Files {
     rgb: PathBuf,
@@ -50,7 +52,7 @@ fn scene(seed: u64, occluded: bool) -> (CameraIntrinsics, SweepScene, Rendered) 
 }
 
 fn plan(files: &Files, output: &Path, extra: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_marus"))
+    marus_command()
         .arg("plan")
         .args(["--rgb", files.rgb.to_str().unwrap()])
         .args(["--depth", files.depth.to_str().unwrap()])

@@ -2,18 +2,13 @@
 //! Kinect-like noise, a slipped marker, the paper method) and on bad input (clear errors, no panic).
 #![allow(clippy::unwrap_used)]
 
+mod support;
+
 use std::path::Path;
-use std::process::Command;
 
-use nalgebra::{Isometry3, Matrix4, Point3, Vector3};
+use nalgebra::{Isometry3, Point3, Vector3};
 use serde_json::{Value, json};
-
-fn marus(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_marus"))
-        .args(args)
-        .output()
-        .unwrap()
-}
+use support::{isometry, marus, points_json};
 
 fn register(dir: &Path, input: &Value) -> (std::process::Output, Option<Value>) {
     let input_path = dir.join("markers.json");
@@ -57,22 +52,6 @@ fn jitter(i: usize) -> Vector3<f64> {
     Vector3::new((1.7 * t).sin(), (2.3 * t + 1.0).sin(), (3.1 * t + 2.0).sin()) * 0.3
 }
 
-fn matrix(result: &Value) -> Isometry3<f64> {
-    let values: Vec<f64> = result["after_from_before"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
-    assert_eq!(values.len(), 16);
-    let m = Matrix4::from_row_slice(&values);
-    nalgebra::try_convert(m).unwrap()
-}
-
-fn as_json(points: &[Point3<f64>]) -> Value {
-    Value::Array(points.iter().map(|p| json!([p.x, p.y, p.z])).collect())
-}
-
 #[test]
 fn a_known_motion_is_recovered_and_resumed() {
     let dir = tempfile::tempdir().unwrap();
@@ -92,14 +71,18 @@ fn a_known_motion_is_recovered_and_resumed() {
         .collect();
     let (out, result) = register(
         dir.path(),
-        &json!({"before_mm": as_json(&before), "after_mm": as_json(&after), "path_mm": as_json(&path)}),
+        &json!({
+            "before_mm": points_json(&before),
+            "after_mm": points_json(&after),
+            "path_mm": points_json(&path),
+        }),
     );
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let result = result.unwrap();
     assert_eq!(result["decision"], "resume");
     assert_eq!(result["excluded_markers"], json!([]));
     assert_eq!(result["expected_error_over"], "path");
-    let estimate = matrix(&result);
+    let estimate = isometry(&result, "after_from_before");
     let worst = path
         .iter()
         .map(|p| (estimate * p - motion * p).norm())
@@ -118,14 +101,15 @@ fn a_slipped_marker_is_excluded_and_the_paper_method_is_available() {
     let (markers, motion) = scene();
     let mut after: Vec<Point3<f64>> = markers.iter().map(|m| motion * m).collect();
     after[2] += Vector3::new(9.0, -8.0, 0.0);
-    let input = json!({"before_mm": as_json(&markers), "after_mm": as_json(&after), "frames_averaged": 30});
+    let input =
+        json!({"before_mm": points_json(&markers), "after_mm": points_json(&after), "frames_averaged": 30});
     let (out, result) = register(dir.path(), &input);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let result = result.unwrap();
     assert_eq!(result["excluded_markers"], json!([2]));
     assert_eq!(result["decision"], "resume");
     assert_eq!(result["expected_error_over"], "markers");
-    let estimate = matrix(&result);
+    let estimate = isometry(&result, "after_from_before");
     assert!((estimate * markers[0] - motion * markers[0]).norm() < 1e-6);
 
     let mut paper = input.clone();
@@ -136,7 +120,7 @@ fn a_slipped_marker_is_excluded_and_the_paper_method_is_available() {
     assert_eq!(result["method"], "paper");
     assert_eq!(result["excluded_markers"], json!([]));
     // The paper fits markers 0-3, slipped marker 2 included: its transform is off at marker 0.
-    assert!((matrix(&result) * markers[0] - motion * markers[0]).norm() > 2.0);
+    assert!((isometry(&result, "after_from_before") * markers[0] - motion * markers[0]).norm() > 2.0);
 }
 
 #[test]
@@ -145,24 +129,28 @@ fn bad_input_is_a_clear_error() {
     let (markers, _) = scene();
     let cases: Vec<(Value, &str)> = vec![
         (
-            json!({"before_mm": as_json(&markers[..3]), "after_mm": as_json(&markers[..3])}),
+            json!({"before_mm": points_json(&markers[..3]), "after_mm": points_json(&markers[..3])}),
             "at least 4",
         ),
         (
-            json!({"before_mm": as_json(&markers), "after_mm": as_json(&markers[..4])}),
+            json!({"before_mm": points_json(&markers), "after_mm": points_json(&markers[..4])}),
             "same markers",
         ),
         (
             json!({"before_mm": [[0,0,800],[10,0,800],[20,0,800],[30,0,800]], "after_mm": [[0,0,800],[10,0,800],[20,0,800],[30,0,800]]}),
             "collinear",
         ),
-        (json!({"before_mm": as_json(&markers)}), "after_mm"),
+        (json!({"before_mm": points_json(&markers)}), "after_mm"),
         (
-            json!({"before_mm": as_json(&markers), "after_mm": as_json(&markers), "frames": 3}),
+            json!({"before_mm": points_json(&markers), "after_mm": points_json(&markers), "frames": 3}),
             "unknown field",
         ),
         (
-            json!({"before_mm": as_json(&markers), "after_mm": as_json(&markers), "marker_sd_mm": [0.0, 1.0]}),
+            json!({
+                "before_mm": points_json(&markers),
+                "after_mm": points_json(&markers),
+                "marker_sd_mm": [0.0, 1.0],
+            }),
             "marker_sd_mm",
         ),
     ];

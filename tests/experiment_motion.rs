@@ -6,13 +6,14 @@
 #![allow(clippy::unwrap_used)]
 #![allow(clippy::float_cmp)] // trial magnitudes are copied from the options, never computed
 
-use std::process::Command;
+mod support;
 
 use marus::experiment::{
     MeanSd, MotionExperiment, MotionExperimentOptions, MotionKind, ScoredMethod, TrialOutcome,
     run_motion_experiment,
 };
 use marus_pipeline::registration::Decision;
+use support::marus_command;
 
 fn close(a: f64, b: f64) -> bool {
     (a - b).abs() <= 1e-9 * (1.0 + a.abs().max(b.abs()))
@@ -154,7 +155,7 @@ fn every_motion_is_compensated_within_the_target_and_beats_the_paper_method() {
 fn cli_writes_the_experiment_files() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("experiment");
-    let status = Command::new(env!("CARGO_BIN_EXE_marus"))
+    let status = marus_command()
         .args([
             "experiment",
             "motion",
@@ -194,7 +195,7 @@ fn cli_writes_the_experiment_files() {
     );
     assert!(markdown.contains("| rotation 40 deg |"), "{markdown}");
 
-    let refused = Command::new(env!("CARGO_BIN_EXE_marus"))
+    let refused = marus_command()
         .args(["experiment", "motion", "--trials", "0", "--output"])
         .arg(&out)
         .output()

@@ -10,8 +10,9 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod support;
+
 use std::path::Path;
-use std::process::Command;
 
 use marus::runner::RunOptions;
 use marus::session::twin::{TwinOptions, run_twin_sweep};
@@ -19,8 +20,8 @@ use marus_drivers::sim::Scenario;
 use marus_drivers::sim::scenario::MotionSpec;
 use marus_engine::Volume;
 use marus_engine::compound::BackendChoice;
-use marus_engine::io::{ReadLimits, read_volume};
 use serde_json::Value;
+use support::{marus_command, temp_dir, volume, voxel_difference};
 
 fn short_scenario() -> Scenario {
     let mut scenario = Scenario::default();
@@ -48,26 +49,15 @@ fn report(dir: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap()
 }
 
-fn volume(path: &Path) -> Volume {
-    read_volume(path, &ReadLimits::default()).unwrap()
-}
-
 /// Voxels that differ, and the largest difference in grey levels.
 fn difference(a: &Volume, b: &Volume) -> (usize, u8) {
     assert_eq!(a.geometry, b.geometry, "the volumes' grids differ");
-    a.voxels
-        .iter()
-        .zip(&b.voxels)
-        .filter(|(x, y)| x != y)
-        .fold((0, 0), |(n, m), (x, y)| (n + 1, m.max(x.abs_diff(*y))))
+    voxel_difference(a, b)
 }
 
 #[test]
 fn a_twin_sweep_replayed_from_its_folder_makes_the_same_decisions_and_volume() {
-    let original = tempfile::Builder::new()
-        .prefix("marus-replay-original-")
-        .tempdir()
-        .unwrap();
+    let original = temp_dir("marus-replay-original-");
     let options = TwinOptions::with_run(RunOptions {
         backend: BackendChoice::Cpu,
         ..RunOptions::default()
@@ -95,11 +85,8 @@ fn a_twin_sweep_replayed_from_its_folder_makes_the_same_decisions_and_volume() {
     );
     assert_eq!(before["motions"][0]["decision"], "resume");
 
-    let replayed = tempfile::Builder::new()
-        .prefix("marus-replay-again-")
-        .tempdir()
-        .unwrap();
-    let output = Command::new(env!("CARGO_BIN_EXE_marus"))
+    let replayed = temp_dir("marus-replay-again-");
+    let output = marus_command()
         .args(["sweep", "--quiet", "--backend", "cpu", "--config"])
         .arg(&replay_files.config)
         .arg("--output")
@@ -177,10 +164,7 @@ fn the_twin_gives_the_same_files_for_the_same_seed() {
     });
     let runs: Vec<tempfile::TempDir> = (0..2)
         .map(|run| {
-            let dir = tempfile::Builder::new()
-                .prefix(&format!("marus-twin-determinism-{run}-"))
-                .tempdir()
-                .unwrap();
+            let dir = temp_dir(&format!("marus-twin-determinism-{run}-"));
             run_twin_sweep(short_scenario(), &options, dir.path(), &mut |_, _| {}).unwrap();
             dir
         })

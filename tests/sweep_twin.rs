@@ -8,6 +8,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod support;
+
 use marus::report::SweepReport;
 use marus::runner::RunOptions;
 use marus::session::twin::{TwinOptions, TwinSweep, run_twin_sweep};
@@ -15,7 +17,8 @@ use marus_drivers::sim::scenario::MotionSpec;
 use marus_drivers::sim::{MarkerOcclusion, Scenario};
 use marus_engine::Volume;
 use marus_engine::compound::{BackendChoice, CompoundConfig, CompounderOptions, GeometrySpec, compound};
-use marus_engine::io::{ReadLimits, frames_from_sequence, read_sequence, read_volume};
+use marus_engine::io::{ReadLimits, frames_from_sequence, read_sequence};
+use support::{temp_dir, volume};
 
 fn options() -> TwinOptions {
     TwinOptions::with_run(RunOptions {
@@ -33,10 +36,7 @@ fn scenario(motions: Vec<MotionSpec>) -> Scenario {
 }
 
 fn run(name: &str, scenario: Scenario, options: &TwinOptions) -> (TwinSweep, tempfile::TempDir) {
-    let dir = tempfile::Builder::new()
-        .prefix(&format!("marus-{name}-"))
-        .tempdir()
-        .unwrap();
+    let dir = temp_dir(&format!("marus-{name}-"));
     let sweep = run_twin_sweep(scenario, options, dir.path(), &mut |_, _| {}).expect("the sweep runs");
     eprintln!("{name}: {}", serde_json::to_string(&sweep.report).unwrap());
     (sweep, dir)
@@ -110,7 +110,7 @@ fn assert_completed_sweep(report: &SweepReport, sweep: &TwinSweep, segments: u32
         "offline compounding of the recording: {:.2} mm vs live {compensated:.2} mm",
         measured.mean_error_mm
     );
-    let live: Volume = read_volume(sweep.files.volume.as_ref().unwrap(), &ReadLimits::default()).unwrap();
+    let live: Volume = volume(sweep.files.volume.as_ref().unwrap());
     assert!(live.voxels.iter().any(|v| *v > 0));
 }
 
@@ -213,7 +213,7 @@ fn motion_too_large_to_resume_aborts_and_keeps_everything() {
         "{} frames compounded",
         report.frames_compounded
     );
-    let volume = read_volume(&dir.path().join("volume.mha"), &ReadLimits::default()).unwrap();
+    let volume = volume(&dir.path().join("volume.mha"));
     assert!(volume.voxels.iter().filter(|v| **v > 0).count() > 10_000);
     let sequence = read_sequence(&dir.path().join("recording.igs.mha"), &ReadLimits::default()).unwrap();
     assert_eq!(sequence.frames.len(), report.frames);

@@ -3,8 +3,9 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod support;
+
 use std::path::Path;
-use std::process::Command;
 
 use marus::session::system::{
     CameraDriver, CameraMarkers, MarkersDriver, RobotDriver, SystemConfig, UltrasoundDriver,
@@ -53,7 +54,7 @@ fn sweep_into(text: &str, output: &str) -> String {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("SYSTEM.toml");
     std::fs::write(&path, text).unwrap();
-    let output = Command::new(env!("CARGO_BIN_EXE_marus"))
+    let output = support::marus_command()
         .args(["sweep", "--quiet", "--config"])
         .arg(&path)
         .arg("--output")
