@@ -27,7 +27,7 @@ fn options() -> TwinOptions {
     })
 }
 
-/// The example scenario with its motion replaced.
+/// The README's example scenario with its motion replaced.
 fn scenario(motions: Vec<MotionSpec>) -> Scenario {
     Scenario {
         motions,

@@ -193,10 +193,10 @@ fn during_the_demo_sweep_at_most_one_marker_is_hidden_at_a_time() {
         "[{start_lo:.0}, {start_hi:.0}]"
     );
     assert!(end_lo > 80.0 && end_hi > 130.0, "[{end_lo:.0}, {end_hi:.0}]");
-    // The issue's example places two extra markers within the arm's shadow: there, two markers are
+    // The README's example scene places two extra markers within the arm's shadow: there, two markers are
     // hidden at once for part of the sweep (the monitor's 4-of-5 rule then stops it).
     let (hidden, most) = hidden_along_the_line(Scenario::default());
     let counts: Vec<usize> = hidden.iter().map(Vec::len).collect();
-    eprintln!("issue example: at most {most} hidden at once; hidden samples per marker {counts:?}");
+    eprintln!("README example scene: at most {most} hidden at once; hidden samples per marker {counts:?}");
     assert_eq!(most, 2);
 }

@@ -1,4 +1,4 @@
-//! The scenario file: the example, defaults, unknown keys, impossible scenes, frames.
+//! The scenario file: the README's example, defaults, unknown keys, impossible scenes, frames.
 #![allow(clippy::unwrap_used, missing_docs)]
 // Parsed decimal literals and frame times on the 1/600 s lattice compare exactly.
 #![allow(clippy::float_cmp)]

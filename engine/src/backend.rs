@@ -1,7 +1,8 @@
 //! The two backends behind one interface: the same kernels run on wgpu (WGSL) or on the CPU (rayon),
 //! chosen at run time. `auto` = a hardware GPU, else the CPU backend: never a software Vulkan adapter
 //! (lavapipe, llvmpipe, `SwiftShader`), which is slower than the CPU backend on the same cores; `gpu`
-//! still takes one when nothing else exists (CI runs every shader on lavapipe that way).
+//! still takes one when nothing else exists (CI runs every shader on lavapipe that way). [`BackendInfo`]
+//! names the adapter, API and device type in every report.
 
 use crate::compound::CompoundError;
 use crate::compound::config::BackendChoice;

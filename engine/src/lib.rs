@@ -49,6 +49,8 @@
 //! **Python**: the binding wraps the same [`Compounder`]: a frame is `(numpy u8 HxW, 4x4 float64
 //! reference_from_image, segment)` -> [`TrackedFrame`]; `snapshot()` returns `Volume::voxels` as a
 //! `(nz, ny, nx)` u8 array plus origin/spacing; errors map from [`CompoundError`] once at the boundary.
+//!
+//! [`compound`]: mod@compound
 
 pub mod backend;
 pub mod compare;

@@ -10,6 +10,13 @@
 //! ```
 //!
 //! The result feeds `planning::plan_sweep` (key points, orientations, poses).
+//!
+//! Paper first, then better where it is weak: each improvement is a parameter choice with the paper's
+//! form kept (`ExtractionMethod`, `LiftMethod`, `NormalMethod`, `CentreMethod`), and
+//! `pipeline/tests/vision_stages.rs` measures both on random renders. The paper has two markers; with
+//! more, the end markers are the pair whose extracted line ends near both ([`choose_end_markers`]).
+//! After the lift, depth outliers along the path are cut and the 3D line is smoothed by a moving
+//! average ([`TrajectoryParams`]: 4 mm) and resampled every 1 mm.
 
 use nalgebra::{Point2, Point3, Unit, Vector3};
 use serde::{Deserialize, Serialize};

@@ -11,10 +11,13 @@
 //!    plan(rgb, depth, ir, intrinsics) -> Plan   register_markers -> Registration   calibrate_points -> Calibration
 //! ```
 //!
-//! Rules at this boundary: errors are converted once ([`errors`]); arguments are checked and borrowed
-//! ([`arrays`], a `ValueError` naming the argument); the GIL is released (`Python::detach`) for every
+//! Rules at this boundary: errors are converted once (`errors`); arguments are checked and borrowed
+//! (`arrays`, a `ValueError` naming the argument); the GIL is released (`Python::detach`) for every
 //! file read/write, compounding, comparison and pipeline run; results move into numpy without copies.
-//! The only crate of the workspace that depends on pyo3.
+//! The only crate of the workspace that depends on pyo3, and it holds no algorithm of its own: every
+//! call goes to the engine or the pipeline (`compound` and `compound_plus` are
+//! `marus_engine::compound::compound_job`, as `marus compound`). `python/Cargo.toml` declares only an
+//! rlib (maturin builds the cdylib), so `cargo test --workspace` links nothing against libpython.
 
 // The engine's error enums carry paths and messages (over 128 bytes); they are the rare path and are
 // converted once, at this boundary, so their size does not matter here.

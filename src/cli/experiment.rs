@@ -34,7 +34,7 @@ pub struct MotionArgs {
     /// Seed of the motion draws and the marker noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Scenario file for the scene (default: the example); its `[[motion]]`s are ignored.
+    /// Scenario file for the scene (default: the README's example scene); its `[[motion]]`s are ignored.
     #[arg(long)]
     pub scenario: Option<PathBuf>,
     /// Output folder (experiment.json, experiment.md).

@@ -58,6 +58,10 @@
 //!   points every 2 mm), the rotation error (angle of `T_est T_true⁻¹`) and the translation error at the
 //!   object's origin (the centre of the top). The target: under 1.5 mm on the sweep path.
 //! - A Welch t-test of the translation set against the rotation set (the paper: p = 0.67).
+//!
+//! [`SimHandle::report_sweep_progress`]: marus_drivers::sim::SimHandle::report_sweep_progress
+//! [`Monitor::label`]: marus_pipeline::monitor::Monitor::label
+//! [`Monitor::observe`]: marus_pipeline::monitor::Monitor::observe
 
 mod draw;
 pub mod stats;

@@ -42,7 +42,10 @@
 //! - I/O is blocking `std::net` with a thread per connection (see [`connection`] for why).
 //!
 //! Peers: the tests need pyigtl (PyPI) and the reference library (Debian `libopenigtlink-dev` 1.11, which
-//! implements header version 1 only; header version 2 is tested with pyigtl).
+//! implements header version 1 only; header version 2 is tested with pyigtl). A pyigtl playback of the
+//! repository's `SpinePhantomFreehand` sequence (`data/plus/`) names its IMAGEs as PLUS Server does; it feeds
+//! `drivers/tests/igtl_plus.rs` and `marus live`'s test (`tests/cli_live.rs`: the live volume equals
+//! offline compounding of the frames as received, byte for byte).
 
 pub mod client;
 pub mod connection;

@@ -26,6 +26,20 @@
 //! Use: [`SimDevices::new`] builds the world and hands out the device handles; the runner advances
 //! [`SimClock`], polls the sources, commands the robot, and reports its sweep progress through
 //! [`SimHandle`] (which also answers the ground truth).
+//!
+//! Determinism: no wall clock, no thread-order dependence. The noise streams are `ChaCha8` seeded from
+//! `[noise] seed` (markers), the renderer's per-row seeds (camera) and the scenario's `speckle_seed`
+//! (tissue), so the same scenario and command sequence give identical bytes:
+//! `drivers/tests/sim_determinism.rs` checks the devices' data, and `tests/sweep_replay.rs`
+//! (`the_twin_gives_the_same_files_for_the_same_seed`) a whole sweep's files.
+//!
+//! Cost: work happens on `poll`, not on ticks. A camera poll renders only the newest tick (1280x720:
+//! seconds), so the controller pays for camera frames only when it asks for one; markers come from the
+//! truth at 30 Hz unless `MarkerMode::IrDetection` is chosen.
+//!
+//! Safety on the device side: the arm checks every command against its own `SafetyLimits` (refusing
+//! with `DeviceError::Refused`), halts itself when the measured force passes its cap, and decelerates
+//! at 1500 mm/s^2 on `stop`.
 
 pub mod arm;
 pub mod devices;

@@ -24,6 +24,24 @@
 //! voxel, `cpu::sorted_paste` mirrors it). Corrections in the PLUS mode therefore re-compound by
 //! replaying the kept frames (already on the device) in order; nothing is uploaded again but the
 //! per-frame parameters.
+//!
+//! # Two MEANs
+//! PLUS's MEAN truncates at every step (`out = (in*256 + out*acc) / (acc+256)`), so a voxel hit by 36
+//! pixels of one frame ends up several grey levels below the true mean; with a PLUS config marus
+//! reproduces it ([`Accumulation::Plus`]). Without one the default is the order-free mean
+//! ([`Accumulation::OrderFree`]): integer sums added with atomics, divided once when the volume is
+//! read, so no ordering is needed and every run, thread count and backend gives the same bytes. It is
+//! also the more accurate one against an analytic phantom (nearest: MAE 1.10 against PLUS's 2.79 grey
+//! levels, whose truncation biases it by -2; trilinear: 1.53 against 2.01;
+//! `engine/tests/compound_backends.rs`). MAXIMUM and LATEST take PLUS's ordered paths in both modes.
+//!
+//! # Corrections and streaming
+//! [`Compounder::set_segment_correction`] redoes only what depends on it, at the next `flush` or
+//! `snapshot`, from the kept frames: the order-free mode subtracts that segment's frames with their
+//! old pose and adds them with the new one ([`CompoundStats::frames_resummed`]); PLUS's ordered mean
+//! zeroes the state and re-runs every kept frame ([`CompoundStats::replays`]). A correction set before
+//! the segment's first frame is compounded costs nothing. Frames are compounded in batches of
+//! [`CompounderOptions::batch_frames`] (default 64) as they arrive; `snapshot` flushes and resolves.
 
 pub mod config;
 pub mod extent;

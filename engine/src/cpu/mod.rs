@@ -3,6 +3,13 @@
 //! forward splat runs [`paste`] instead of the mirrors of the GPU's sorted paste ([`sorted_paste`]) or
 //! leader gather (`compound_elect` + `compound_splat`): the same bytes (PLUS's sequential paste),
 //! without the GPU's atomics and sorting.
+//!
+//! Two exact faster paths replace mirrors, and the mirror stays what the GPU is checked against: the
+//! PLUS-mode splat ([`paste`]) and hole filling ([`fill_plus`], PLUS's own `f64` STICK weights where
+//! the [`fill_holes`] mirror has the kernel's fixed point). The volume's `state` (4 bytes a voxel) is
+//! allocated zeroed and committed page by page when the volume is allocated, so that a run cannot run
+//! out of memory midway and insertion pays no page faults; a `scratch` of the same size exists only
+//! where a path needs one (the order-free sums, VNN, the gather mirrors).
 
 pub mod compound_elect;
 pub mod compound_splat;

@@ -1,6 +1,15 @@
 //! The software adapter's cap on one invocation's loop iterations, and the worst cases of the kernels
 //! checked against it: where a frame or a hole-filling table could pass it, the backend takes another
 //! path instead of letting llvmpipe cut a loop short.
+//!
+//! - The sorted paste: a frame whose voxels could take more than about 350 contributions (from its
+//!   gather window) goes to the leader gather on a software adapter.
+//! - Hole filling: where the elements could need more than the cap in one `fill_holes` invocation
+//!   (large elements in series; PLUS's usual STICK 9 needs under 3000), the volume is filled on the
+//!   host with the CPU backend's exact filling.
+//! - The leader gather has no such guard: a leader walks its voxel's rows and columns, a few thousand
+//!   iterations even for frames of 50 x 50 pixels per voxel, far below the cap for any real probe, but
+//!   a frame finer still could be cut short on lavapipe.
 
 /// Loop iterations llvmpipe (lavapipe's shader compiler) allows one invocation in total, over all of
 /// a shader's loops together (Mesa's `LP_MAX_TGSI_LOOP_ITERATIONS`): past it every loop exits early,

@@ -13,6 +13,24 @@
 //!   one frame into one slab, grouped by voxel) and header (`sort_apply`'s indirect dispatch size),
 //!   sized for the largest frame so far.
 //!
+//! Slabs are whole z-planes, each at least as deep as the hole-filling reach, so `fill_holes` binds the
+//! previous, current and next slab as its halo; `CompounderOptions::max_binding_bytes` lowers the limit
+//! so that tests exercise many slabs on small volumes.
+//!
+//! PLUS-mode splat: the sorted paste (`sort_count`, `sort_scan`, `sort_scatter`, `sort_apply`: a
+//! counting sort of the frame's contributions by voxel, each run sorted into paste order and applied by
+//! one invocation), O(contributions) whatever the pose. The leader gather (`compound_elect`,
+//! `compound_splat`) takes a frame whose lists do not fit a binding, and on a software adapter one
+//! whose runs could pass llvmpipe's loop cap (see `loop_cap`).
+//!
+//! Hole filling: `mark_bricks` marks the 8x8x8 bricks that hold a known voxel, and `fill_holes` leaves a
+//! hole with no marked brick within the elements' reach at 0 without searching (every element would
+//! fail there). `mark_bricks` has no CPU mirror: the CPU backend computes the exact dilated mask
+//! instead, and the GPU's volume is checked against the `fill_holes` mirror, which searches every hole,
+//! so a wrong skip fails the parity test. All arithmetic is integer (PLUS's 14-bit fixed point, u32
+//! divisions, u64 as two u32), so the GPU and its mirrors agree on every voxel; the CPU backend's STICK
+//! follows PLUS's `f64` instead, so the two backends' filled voxels can differ by one grey level.
+//!
 //! Parts: `adapter` picks the wgpu adapter, `pipelines` opens the device and builds the kernels,
 //! `buffers` allocates, binds and reads back, `sorted_paste` sizes the counting sort's buffers, `kernels`
 //! encodes the dispatches behind the [`Kernels`](crate::backend::Kernels) trait, and `loop_cap` bounds

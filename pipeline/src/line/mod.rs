@@ -13,12 +13,16 @@
 //! [`ExtractionMethod::Paper`] is Algorithm 1 generalised to any line direction (the box steps along
 //! the marker segment) with per-column means as the centre line; [`ExtractionMethod::Tracking`]
 //! follows the line's local direction with sub-pixel cross-section centres, a contrast test on seeds
-//! and a clean stop at occluders (see [`search`]). The `line_extraction` tests measure both.
+//! and a clean stop at occluders (see [`search`]). `pipeline/tests/vision_stages.rs` measures both.
 //!
 //! Hidden parts (the probe, the robot arm) split the result into pieces; the visible fraction is the
 //! visible length over the visible length plus the gaps (interior gaps, and the stretches from each
 //! end marker to the nearest piece beyond `end_gap_allowance_mm`, since a line is drawn up to near
 //! its markers, not into them).
+//!
+//! ROI: the paper samples the segment between the markers; when the line is drawn straight from marker
+//! to marker that segment is all ink, so two parallels three marker radii away are sampled too. Ink
+//! pixels (darker than skin, so off the skin's Cb range) are in the ROI by their Cr.
 
 pub mod polyline;
 pub mod search;

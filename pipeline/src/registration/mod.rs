@@ -36,6 +36,10 @@
 //! `max(1, sqrt(chi2 / dof))` when the residuals are larger than the noise model says. Without a
 //! path it is evaluated at the retained markers' before-positions (the corners of their convex hull;
 //! inside the hull the error is smaller, so this bounds a path that runs between the markers).
+//!
+//! Frames: the fit is frame-agnostic, `after_from_before` is in the frame of the marker positions. In
+//! practice that is the camera frame, where the noise model's ray direction `p / |p|` holds; the
+//! controller takes the result to the base frame through the calibration.
 
 pub mod fit;
 

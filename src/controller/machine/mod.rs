@@ -19,6 +19,14 @@
 //! the correction `reference_from_segment_k = object_from_base * inverse(M_k)`, where `M_k` is the
 //! object's motion (base frame) composed over the re-registrations: every part lands in the object frame
 //! at the start of the sweep.
+//!
+//! Resume: the breakpoint is the path position at the monitor's onset estimate; the rest of the path is
+//! mapped through `after_from_before` (camera frame, taken to base by the calibration) and the robot
+//! re-approaches it from above, `resume_overlap_mm` before the breakpoint. When the probe itself would
+//! hide markers the re-registration needs, the controller lifts it first.
+//!
+//! Safety: every command passes the safety envelope (force cap, velocity cap, workspace box) before it
+//! leaves the controller; the drivers check again on their side.
 
 use std::collections::VecDeque;
 

@@ -23,7 +23,7 @@
 //! `replay` over that folder, with the controller, safety, calibration and run settings of the original,
 //! so `marus sweep --config DIR/replay.toml --output OTHER` re-runs it offline through the controller.
 //!
-//! The devices a file names are opened by [`devices`]; the sweep is run by [`run`].
+//! The devices a file names are opened by `devices`; the sweep is run by `run`.
 
 mod devices;
 mod run;
