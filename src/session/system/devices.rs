@@ -150,7 +150,7 @@ impl ReplayFolder {
 
 impl SystemConfig {
     /// Opens (or connects to) every device the configuration names. `path` is the file (messages) and `dir`
-    /// its folder (relative paths). Not for an all-`sim` configuration (see [`run_system`]).
+    /// its folder (relative paths). Not for an all-`sim` configuration (see [`super::run_system`]).
     pub fn open_devices(&self, path: &Path, dir: &Path) -> Result<SystemDevices, SessionError> {
         let fast_replay = !self.any_real() && !self.replay.as_ref().is_some_and(|r| r.realtime);
         let (clock, pacing): (Arc<dyn Clock>, Box<dyn Pacing>) = if fast_replay {
