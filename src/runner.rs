@@ -14,7 +14,7 @@ use std::time::Instant;
 
 use marus_drivers::recording::{RecordingError, RecordingWriter};
 use marus_drivers::settings::{InvalidSetting, at_least, positive};
-use marus_drivers::{MarkerSource, RgbdCamera, RobotArm, UltrasoundSource};
+use marus_drivers::{DeviceError, MarkerSource, RgbdCamera, RobotArm, SafetyViolation, UltrasoundSource};
 use marus_engine::compound::{
     Accumulation, BackendChoice, CompoundConfig, CompoundError, Compounder, CompounderOptions,
     DEFAULT_ACCUMULATION, GeometrySpec, Method, compound,
@@ -23,6 +23,7 @@ use marus_engine::{BackendInfo, SegmentId, TrackedFrame, Volume, VolumeGeometry}
 use nalgebra::{Isometry3, Matrix4, Point3, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
+use crate::controller::machine::{DeviceRole, FaultKind};
 use crate::controller::{Command, Event, SweepController};
 
 /// The devices of one sweep, one per role.
@@ -168,9 +169,15 @@ pub fn run_sweep(
     let mut device_errors = Vec::new();
     let mut last_robot_time = f64::NEG_INFINITY;
     let started = pacing.now_s();
-    let fault = |controller: &mut SweepController, message: String, now_s: f64, errors: &mut Vec<String>| {
+    let fault = |controller: &mut SweepController,
+                 role: DeviceRole,
+                 error: &DeviceError,
+                 now_s: f64,
+                 errors: &mut Vec<String>| {
+        let message = error.to_string();
         errors.push(message.clone());
-        controller.step(Event::DeviceFault { message }, now_s)
+        let kind = FaultKind::of(error);
+        controller.step(Event::DeviceFault { role, kind, message }, now_s)
     };
     loop {
         let now_s = pacing.now_s();
@@ -181,7 +188,13 @@ pub fn run_sweep(
                 commands.extend(controller.step(Event::Robot(state), now_s));
             }
             Ok(_) => {}
-            Err(e) => commands.extend(fault(controller, e.to_string(), now_s, &mut device_errors)),
+            Err(e) => commands.extend(fault(
+                controller,
+                DeviceRole::Robot,
+                &e,
+                now_s,
+                &mut device_errors,
+            )),
         }
         match devices.markers.poll() {
             Ok(sets) => {
@@ -189,13 +202,25 @@ pub fn run_sweep(
                     commands.extend(controller.step(Event::Markers(set), now_s));
                 }
             }
-            Err(e) => commands.extend(fault(controller, e.to_string(), now_s, &mut device_errors)),
+            Err(e) => commands.extend(fault(
+                controller,
+                DeviceRole::Markers,
+                &e,
+                now_s,
+                &mut device_errors,
+            )),
         }
         if controller.wants_camera() {
             match devices.camera.poll() {
                 Ok(Some(frame)) => commands.extend(controller.step(Event::Camera(Box::new(frame)), now_s)),
                 Ok(None) => {}
-                Err(e) => commands.extend(fault(controller, e.to_string(), now_s, &mut device_errors)),
+                Err(e) => commands.extend(fault(
+                    controller,
+                    DeviceRole::Camera,
+                    &e,
+                    now_s,
+                    &mut device_errors,
+                )),
             }
         }
         match devices.ultrasound.poll() {
@@ -204,17 +229,24 @@ pub fn run_sweep(
                     commands.extend(controller.step(Event::Ultrasound(Box::new(frame)), now_s));
                 }
             }
-            Err(e) => commands.extend(fault(controller, e.to_string(), now_s, &mut device_errors)),
+            Err(e) => commands.extend(fault(
+                controller,
+                DeviceRole::Ultrasound,
+                &e,
+                now_s,
+                &mut device_errors,
+            )),
         }
         commands.extend(controller.step(Event::Tick, now_s));
         if now_s - started > options.max_duration_s && !controller.finished() {
-            let message = format!("the sweep did not finish within {:.0} s", options.max_duration_s);
-            commands.extend(fault(controller, message, now_s, &mut device_errors));
+            let limit_s = options.max_duration_s;
+            device_errors.push(format!("the sweep did not finish within {limit_s:.0} s"));
+            commands.extend(controller.step(Event::TimeLimit { limit_s }, now_s));
         }
         for command in commands {
             let follow_up = match command {
-                Command::Robot(command) => devices.robot.command(&command).err().map(|e| e.to_string()),
-                Command::StopRobot => devices.robot.stop().err().map(|e| e.to_string()),
+                Command::Robot(command) => devices.robot.command(&command).err(),
+                Command::StopRobot => devices.robot.stop().err(),
                 Command::Compound(frame) => {
                     live.add(&frame, controller)?;
                     None
@@ -231,9 +263,33 @@ pub fn run_sweep(
                     None
                 }
             };
-            if let Some(message) = follow_up {
-                // A refused or failed command ends the sweep; its own commands (a stop) are carried out.
-                for command in fault(controller, message, now_s, &mut device_errors) {
+            if let Some(error) = follow_up {
+                // A failed command ends the sweep (its own commands, a stop, are carried out), except a
+                // refusal on a stale state.
+                let message = error.to_string();
+                device_errors.push(message.clone());
+                // A driver refuses to move on a stale state (the iiwa's does): the robot holds, and that
+                // is the same fault as the late state itself, answered by halting while it lasts.
+                let stale = matches!(
+                    error,
+                    DeviceError::Refused {
+                        violation: SafetyViolation::StaleState { .. },
+                        ..
+                    }
+                );
+                let failed = if stale {
+                    Event::DeviceFault {
+                        role: DeviceRole::Robot,
+                        kind: FaultKind::Late,
+                        message,
+                    }
+                } else {
+                    Event::CommandFailed {
+                        kind: FaultKind::of(&error),
+                        message,
+                    }
+                };
+                for command in controller.step(failed, now_s) {
                     if let Command::StopRobot = command {
                         let _ = devices.robot.stop();
                     }

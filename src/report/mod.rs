@@ -41,6 +41,25 @@ pub trait Truth {
     fn motion_starts_s(&self) -> Vec<Option<f64>>;
 }
 
+/// One device fault (or a run of the same one) and what the controller did.
+#[derive(Debug, Clone, Serialize)]
+pub struct FaultReport {
+    /// When it first happened, s.
+    pub time_s: f64,
+    /// When it last happened, s.
+    pub last_s: f64,
+    /// How many times in this run.
+    pub count: usize,
+    /// `robot`, `ultrasound`, `camera` or `markers`.
+    pub role: &'static str,
+    /// `late`, `disconnected`, `malformed`, `refused`, `device_stop` or `io`.
+    pub kind: &'static str,
+    /// The device's words.
+    pub message: String,
+    /// `halt_while_stale`, `skipped` or `aborted`.
+    pub response: &'static str,
+}
+
 /// One motion (or marker loss / robot silence) and how it was handled.
 #[derive(Debug, Clone, Serialize)]
 pub struct MotionReport {
@@ -168,6 +187,8 @@ pub struct SweepReport {
     pub calibration_rms_mm: Option<f64>,
     /// Device errors met.
     pub device_errors: Vec<String>,
+    /// Every device fault with its time and the controller's response.
+    pub faults: Vec<FaultReport>,
     /// What a device received but could not use (IMAGEs from an unexpected device name, lost frames).
     pub device_warnings: Vec<String>,
     /// Phase changes and monitor verdicts, `[time_s, text]`.
@@ -394,6 +415,19 @@ pub fn build(
         plan,
         calibration_rms_mm: None,
         device_errors: result.device_errors.clone(),
+        faults: log
+            .faults
+            .iter()
+            .map(|f| FaultReport {
+                time_s: f.time_s,
+                last_s: f.last_s,
+                count: f.count,
+                role: f.role.name(),
+                kind: f.kind.name(),
+                message: f.message.clone(),
+                response: f.response.name(),
+            })
+            .collect(),
         device_warnings: result.device_warnings.clone(),
         timeline: log.timeline.clone(),
     }

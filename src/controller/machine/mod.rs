@@ -31,7 +31,9 @@
 use std::collections::VecDeque;
 
 use marus_drivers::recording::{RecordedFrame, SkipReason};
-use marus_drivers::{MarkerObservation, RgbdFrame, RobotCommand, RobotState, Stamped, UltrasoundFrame};
+use marus_drivers::{
+    DeviceError, MarkerObservation, RgbdFrame, RobotCommand, RobotState, Stamped, UltrasoundFrame,
+};
 use marus_engine::{SegmentId, TrackedFrame};
 use marus_pipeline::CameraIntrinsics;
 use marus_pipeline::monitor::Monitor;
@@ -48,6 +50,8 @@ mod frames;
 mod monitoring;
 mod planning;
 mod robot;
+#[cfg(test)]
+mod tests;
 
 pub use monitoring::sweep_monitor;
 
@@ -70,11 +74,139 @@ pub enum Event {
     Camera(Box<Stamped<RgbdFrame>>),
     /// A B-mode frame.
     Ultrasound(Box<Stamped<UltrasoundFrame>>),
-    /// A device failed in a way the runner could not recover from.
+    /// A device call failed: what kind of fault decides the response (see [`FaultKind`]).
     DeviceFault {
-        /// Which device, and what happened.
+        /// The role of the device.
+        role: DeviceRole,
+        /// What kind of fault.
+        kind: FaultKind,
+        /// The device's own words, for the report.
         message: String,
     },
+    /// A command could not be carried out (refused by the robot, or not delivered): the sweep ends with
+    /// the robot stopped, whatever the kind, since the robot's state no longer follows the plan.
+    CommandFailed {
+        /// What kind of fault.
+        kind: FaultKind,
+        /// The device's own words, for the report.
+        message: String,
+    },
+    /// The run's time limit passed before the sweep finished.
+    TimeLimit {
+        /// The limit, s.
+        limit_s: f64,
+    },
+}
+
+/// The role of the device a fault came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DeviceRole {
+    /// The robot arm.
+    Robot,
+    /// The ultrasound source.
+    Ultrasound,
+    /// The RGB-D camera.
+    Camera,
+    /// The marker source.
+    Markers,
+}
+
+impl DeviceRole {
+    /// The role's name in reports (`robot`, `ultrasound`, `camera`, `markers`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Robot => "robot",
+            Self::Ultrasound => "ultrasound",
+            Self::Camera => "camera",
+            Self::Markers => "markers",
+        }
+    }
+}
+
+/// What kind of device fault; the controller's response depends on it, never on the message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultKind {
+    /// Nothing (fresh) arrived in time: for the robot, its state is stale.
+    Late,
+    /// The connection is gone.
+    Disconnected,
+    /// The peer sent something that cannot be used (a malformed or unexpected message).
+    Malformed,
+    /// A command was refused because it would leave the safety envelope.
+    Refused,
+    /// The device stopped itself (for example the robot's own force limit).
+    DeviceStop,
+    /// Local I/O failed (a replay file, a socket).
+    Io,
+}
+
+impl FaultKind {
+    /// The kind of a device error.
+    pub fn of(error: &DeviceError) -> Self {
+        match error {
+            DeviceError::Timeout { .. } => Self::Late,
+            DeviceError::Disconnected { .. } => Self::Disconnected,
+            DeviceError::Protocol { .. } => Self::Malformed,
+            DeviceError::Refused { .. } => Self::Refused,
+            DeviceError::SafetyStop { .. } => Self::DeviceStop,
+            DeviceError::Io { .. } => Self::Io,
+        }
+    }
+
+    /// The kind's name in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Late => "late",
+            Self::Disconnected => "disconnected",
+            Self::Malformed => "malformed",
+            Self::Refused => "refused",
+            Self::DeviceStop => "device_stop",
+            Self::Io => "io",
+        }
+    }
+}
+
+/// How the controller answered a device fault.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultResponse {
+    /// A late robot state: the sweep halts while the state is stale and resumes when it is fresh again
+    /// (aborting only after [`ControllerConfig::robot_stale_abort_s`]), as for a silent robot.
+    HaltWhileStale,
+    /// The message was dropped and the sweep went on; the controller's own timeouts (camera, markers,
+    /// frames) still watch the device.
+    Skipped,
+    /// The sweep was aborted (the robot stopped and held).
+    Aborted,
+}
+
+impl FaultResponse {
+    /// The response's name in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::HaltWhileStale => "halt_while_stale",
+            Self::Skipped => "skipped",
+            Self::Aborted => "aborted",
+        }
+    }
+}
+
+/// One device fault, or a run of the same fault (same role and kind, each within a second of the last).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FaultRecord {
+    /// When it first happened, s.
+    pub time_s: f64,
+    /// When it last happened, s.
+    pub last_s: f64,
+    /// How many times in this run.
+    pub count: usize,
+    /// The role of the device.
+    pub role: DeviceRole,
+    /// What kind of fault.
+    pub kind: FaultKind,
+    /// The device's words (the first of the run).
+    pub message: String,
+    /// What the controller did.
+    pub response: FaultResponse,
 }
 
 /// What the runner must do.
@@ -192,6 +324,8 @@ pub struct SweepLog {
     pub end_marker_ids: Vec<u32>,
     /// Motions (and marker losses) in order.
     pub motions: Vec<MotionRecord>,
+    /// Device faults in order, repeats of one fault collapsed into one record.
+    pub faults: Vec<FaultRecord>,
     /// Frames received, compounded, and skipped per reason.
     pub frames_received: usize,
     /// See `frames_received`.
@@ -410,7 +544,29 @@ impl SweepController {
             Event::Markers(markers) => self.on_markers(&markers, &mut out),
             Event::Camera(frame) => self.on_camera(*frame, now_s, &mut out),
             Event::Ultrasound(frame) => self.on_ultrasound(*frame),
-            Event::DeviceFault { message } => self.abort(format!("device fault: {message}"), now_s, &mut out),
+            Event::DeviceFault { role, kind, message } => {
+                let response = match (role, kind) {
+                    (DeviceRole::Robot, FaultKind::Late) => FaultResponse::HaltWhileStale,
+                    (_, FaultKind::Late | FaultKind::Malformed) => FaultResponse::Skipped,
+                    _ => FaultResponse::Aborted,
+                };
+                self.on_device_fault(role, kind, &message, response, now_s, &mut out);
+            }
+            Event::CommandFailed { kind, message } => {
+                self.on_device_fault(
+                    DeviceRole::Robot,
+                    kind,
+                    &message,
+                    FaultResponse::Aborted,
+                    now_s,
+                    &mut out,
+                );
+            }
+            Event::TimeLimit { limit_s } => self.abort(
+                format!("the sweep did not finish within {limit_s:.0} s"),
+                now_s,
+                &mut out,
+            ),
         }
         self.release_frames(now_s, &mut out);
         if self.phase != phase_before {

@@ -5,7 +5,10 @@ use marus_pipeline::monitor::{AbortReason, MarkerSample, Monitor, MonitorEvent, 
 use marus_pipeline::registration::Decision;
 use nalgebra::{Isometry3, Point3};
 
-use super::{ApproachStage, Command, HaltCause, MotionRecord, Phase, SweepController};
+use super::{
+    ApproachStage, Command, DeviceRole, FaultKind, FaultRecord, FaultResponse, HaltCause, MotionRecord,
+    Phase, SweepController,
+};
 use crate::controller::path::SweepPath;
 
 /// The motion monitor of a sweep: watching `marker_ids` (the line's ends among them), re-registering on at
@@ -253,5 +256,48 @@ impl SweepController {
         self.log.ended_s = Some(now_s);
         self.phase = Phase::Aborted;
         self.flush_frames(out);
+    }
+
+    /// Logs a device fault (repeats of one collapsed) and carries out `response`. `HaltWhileStale` needs
+    /// nothing more here: the tick's staleness check halts, resumes and, after `robot_stale_abort_s`,
+    /// aborts; `Skipped` leaves the source to the controller's own timeouts (camera, markers, frames).
+    pub(super) fn on_device_fault(
+        &mut self,
+        role: DeviceRole,
+        kind: FaultKind,
+        message: &str,
+        response: FaultResponse,
+        now_s: f64,
+        out: &mut Vec<Command>,
+    ) {
+        let repeat = self.log.faults.last_mut().filter(|last| {
+            last.role == role && last.kind == kind && last.response == response && now_s - last.last_s <= 1.0
+        });
+        if let Some(last) = repeat {
+            last.count += 1;
+            last.last_s = now_s;
+        } else {
+            self.log.timeline.push((
+                now_s,
+                format!(
+                    "{} fault ({}): {message}: {}",
+                    role.name(),
+                    kind.name(),
+                    response.name()
+                ),
+            ));
+            self.log.faults.push(FaultRecord {
+                time_s: now_s,
+                last_s: now_s,
+                count: 1,
+                role,
+                kind,
+                message: message.to_string(),
+                response,
+            });
+        }
+        if response == FaultResponse::Aborted {
+            self.abort(format!("{} fault: {message}", role.name()), now_s, out);
+        }
     }
 }
