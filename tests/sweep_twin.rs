@@ -14,7 +14,7 @@ use marus::report::SweepReport;
 use marus::runner::RunOptions;
 use marus::session::twin::{TwinOptions, TwinSweep, run_twin_sweep};
 use marus_drivers::sim::scenario::MotionSpec;
-use marus_drivers::sim::{MarkerOcclusion, Scenario};
+use marus_drivers::sim::{MarkerOcclusion, Scenario, StateGap};
 use marus_engine::Volume;
 use marus_engine::compound::{BackendChoice, CompoundConfig, CompounderOptions, GeometrySpec, compound};
 use marus_engine::io::{ReadLimits, frames_from_sequence, read_sequence};
@@ -305,4 +305,60 @@ fn a_reversed_force_reading_stops_the_sweep_during_the_descent() {
         .expect("the message gives the reading");
     assert!(reading <= -2.5, "{reading} N");
     assert!(dir.path().join("report.json").exists());
+}
+
+/// The arm's state stops arriving for 0.4 s in the middle of the sweep (a stalled state topic; the arm
+/// then reports its state late and refuses to move, as the iiwa driver does): the controller halts
+/// while the state is stale and resumes when it is fresh, instead of aborting, and the report says so.
+#[test]
+fn a_gap_in_the_robot_state_halts_the_sweep_until_the_state_is_back() {
+    let mut options = options();
+    options.sim.robot.state_gaps = vec![StateGap {
+        from_s: 20.0,
+        to_s: 20.4,
+    }];
+    let (sweep, _dir) = run("state-gap", scenario(Vec::new()), &options);
+    let report = &sweep.report;
+    assert_completed_sweep(report, &sweep, 1);
+    let late: Vec<_> = report
+        .faults
+        .iter()
+        .filter(|f| f.role == "robot" && f.kind == "late")
+        .collect();
+    assert!(
+        !late.is_empty(),
+        "the late state is reported: {:?}",
+        report.faults
+    );
+    assert!(late.iter().all(|f| f.response == "halt_while_stale"));
+    // The state is late 0.1 s into the gap (the envelope's largest state age) and fresh again at its end.
+    let first = late[0].time_s;
+    assert!(
+        (20.09..20.2).contains(&first),
+        "first late report at {first:.3} s"
+    );
+    assert!(late.iter().all(|f| f.last_s < 20.45), "{late:?}");
+    let halted = report
+        .timeline
+        .iter()
+        .find(|(t, note)| (20.0..20.4).contains(t) && note.contains("Halted(StaleRobot)"))
+        .map(|(t, _)| *t)
+        .expect("the sweep halted during the gap");
+    assert!(
+        halted - 20.0 < 0.2,
+        "halted {:.0} ms into the gap",
+        (halted - 20.0) * 1e3
+    );
+    // Nothing commanded the arm while its state was stale: it stood where it was.
+    let still = sweep.truth.base_from_probe_at(halted).translation.vector;
+    let mut t = halted;
+    while t < 20.4 {
+        let drift = (sweep.truth.base_from_probe_at(t).translation.vector - still).norm();
+        assert!(
+            drift < 0.5,
+            "the probe moved {drift:.2} mm at {t:.2} s on a stale state"
+        );
+        t += 0.02;
+    }
+    assert!(report.abort_reason.is_none());
 }

@@ -11,7 +11,7 @@ use marus_pipeline::{CameraIntrinsics, images::RgbdFrame};
 
 use crate::device::{
     Clock, DeviceError, MarkerObservation, MarkerSource, RgbdCamera, RobotArm, RobotCommand, RobotState,
-    Stamped, UltrasoundFrame, UltrasoundSource,
+    SafetyViolation, Stamped, UltrasoundFrame, UltrasoundSource,
 };
 
 use super::ultrasound::render_bmode;
@@ -74,6 +74,17 @@ impl RobotArm for SimRobot {
                 device: ROBOT_NAME.into(),
                 violation,
             })?;
+        // Like the iiwa driver: no motion on a state older than the envelope allows.
+        let age_s = world.time_s() - world.latest_state().time_s;
+        if age_s > limits.max_state_age_s {
+            return Err(DeviceError::Refused {
+                device: ROBOT_NAME.into(),
+                violation: SafetyViolation::StaleState {
+                    age_s,
+                    limit_s: limits.max_state_age_s,
+                },
+            });
+        }
         if command.max_speed_mm_s <= 0.0 {
             return Err(DeviceError::Protocol {
                 device: ROBOT_NAME.into(),
@@ -85,7 +96,17 @@ impl RobotArm for SimRobot {
     }
 
     fn latest_state(&mut self) -> Result<Option<Stamped<RobotState>>, DeviceError> {
-        Ok(Some(lock(&self.world).latest_state()))
+        let world = lock(&self.world);
+        let state = world.latest_state();
+        // Like the iiwa driver: a state older than the envelope allows is reported as late.
+        let age_s = world.time_s() - state.time_s;
+        if age_s > world.robot.options.limits.max_state_age_s {
+            return Err(DeviceError::Timeout {
+                device: ROBOT_NAME.into(),
+                waited_s: age_s,
+            });
+        }
+        Ok(Some(state))
     }
 
     fn stop(&mut self) -> Result<(), DeviceError> {

@@ -60,7 +60,7 @@ use marus_pipeline::synthetic::{Scene, SensorModel};
 pub use arm::ArmGeometry;
 pub use devices::{SimCamera, SimClock, SimMarkers, SimRobot, SimUltrasound};
 pub use phantom::{SimPhantom, Vessel};
-pub use robot::RobotOptions;
+pub use robot::{RobotOptions, StateGap};
 pub use scenario::{Scenario, ScenarioError};
 pub use ultrasound::{BmodeGeometry, UltrasoundOptions};
 pub use world::{STEP_RATE_HZ, SharedWorld, SimWorld, Snapshot};
@@ -229,6 +229,19 @@ impl SimOptions {
                 problem: format!(
                     "{} mm is below the 0.05 mm floor (frames would be huge)",
                     self.ultrasound.pixel_mm
+                ),
+            });
+        }
+        if let Some(gap) = r
+            .state_gaps
+            .iter()
+            .find(|gap| !(gap.from_s.is_finite() && gap.to_s.is_finite() && gap.from_s < gap.to_s))
+        {
+            return Err(SimError::Options {
+                field: "robot.state_gaps",
+                problem: format!(
+                    "a gap must end after it starts, got {} .. {} s",
+                    gap.from_s, gap.to_s
                 ),
             });
         }

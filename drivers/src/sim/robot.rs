@@ -53,6 +53,25 @@ pub struct RobotOptions {
     pub home: Option<Isometry3<f64>>,
     /// Sign of the reported wrench: `1` the force the probe exerts, `-1` the reaction on the arm.
     pub wrench_sign: f64,
+    /// Windows of simulated time in which the arm publishes no state (a stalled state topic). As the iiwa
+    /// driver does, the arm then reports its newest state as late and refuses to move on it.
+    pub state_gaps: Vec<StateGap>,
+}
+
+/// A window in which the arm's state stops arriving.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StateGap {
+    /// Start of the window, s.
+    pub from_s: f64,
+    /// End of the window (exclusive), s.
+    pub to_s: f64,
+}
+
+impl StateGap {
+    /// Whether `t_s` lies in the window.
+    pub fn contains(&self, t_s: f64) -> bool {
+        t_s >= self.from_s && t_s < self.to_s
+    }
 }
 
 impl Default for RobotOptions {
@@ -77,6 +96,7 @@ impl Default for RobotOptions {
             state_rate_hz: 200,
             home: None,
             wrench_sign: 1.0,
+            state_gaps: Vec::new(),
         }
     }
 }

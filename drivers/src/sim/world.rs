@@ -233,7 +233,8 @@ impl SimWorld {
             base_from_probe: robot.pose,
             base_from_object,
         };
-        if due(self.options.robot.state_rate_hz) {
+        let state_gap = self.options.robot.state_gaps.iter().any(|gap| gap.contains(now));
+        if due(self.options.robot.state_rate_hz) && !state_gap {
             self.latest_state = Stamped::new(now, self.robot.state());
             if step > 0 {
                 self.probe_history.push((now, self.robot.pose));
