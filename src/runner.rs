@@ -16,14 +16,14 @@ use marus_drivers::recording::{RecordingError, RecordingWriter};
 use marus_drivers::settings::{InvalidSetting, at_least, positive};
 use marus_drivers::{DeviceError, MarkerSource, RgbdCamera, RobotArm, SafetyViolation, UltrasoundSource};
 use marus_engine::compound::{
-    Accumulation, BackendChoice, CompoundConfig, CompoundError, Compounder, CompounderOptions,
-    DEFAULT_ACCUMULATION, GeometrySpec, Method, compound,
+    Accumulation, BackendChoice, CompoundConfig, CompoundError, Compounder, CompounderOptions, GeometrySpec,
+    Method, compound,
 };
 use marus_engine::{BackendInfo, SegmentId, TrackedFrame, Volume, VolumeGeometry};
 use nalgebra::{Isometry3, Matrix4, Point3, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
-use crate::controller::machine::{DeviceRole, FaultKind};
+use crate::controller::machine::{DeviceRole, FaultKind, FaultResponse};
 use crate::controller::{Command, Event, SweepController};
 
 /// The devices of one sweep, one per role.
@@ -69,14 +69,16 @@ pub struct RunOptions {
 }
 
 impl Default for RunOptions {
+    /// The compounding choices are the engine's own defaults.
     fn default() -> Self {
+        let compound = CompoundConfig::default();
         Self {
             tick_s: 0.005,
             max_duration_s: 900.0,
             spacing_mm: 0.5,
-            method: Method::Nearest,
-            backend: BackendChoice::Auto,
-            accumulation: DEFAULT_ACCUMULATION,
+            method: compound.method,
+            backend: CompounderOptions::default().backend,
+            accumulation: compound.accumulation,
             volume_margin_mm: 10.0,
         }
     }
@@ -137,7 +139,8 @@ pub struct RunResult {
     pub compound_seconds: f64,
     /// Frames written to the recording.
     pub recorded_frames: usize,
-    /// Device errors met (each also ended the sweep through the controller).
+    /// The device errors the sweep ended on, and the time limit when it ran out (every fault, with the
+    /// controller's response, is in the controller's log).
     pub device_errors: Vec<String>,
     /// What the ultrasound source received but could not use, in words (for example IMAGEs from an
     /// unexpected device name), as it said at the end of the run.
@@ -166,17 +169,11 @@ pub fn run_sweep(
     observe: &mut dyn FnMut(&SweepController, f64),
 ) -> Result<RunResult, RunError> {
     let mut live = LiveVolume::new(options);
-    let mut device_errors = Vec::new();
+    let mut time_limit_error = None;
     let mut last_robot_time = f64::NEG_INFINITY;
     let started = pacing.now_s();
-    let fault = |controller: &mut SweepController,
-                 role: DeviceRole,
-                 error: &DeviceError,
-                 now_s: f64,
-                 errors: &mut Vec<String>| {
-        let message = error.to_string();
-        errors.push(message.clone());
-        let kind = FaultKind::of(error);
+    let fault = |controller: &mut SweepController, role: DeviceRole, error: &DeviceError, now_s: f64| {
+        let (kind, message) = (FaultKind::of(error), error.to_string());
         controller.step(Event::DeviceFault { role, kind, message }, now_s)
     };
     loop {
@@ -188,13 +185,7 @@ pub fn run_sweep(
                 commands.extend(controller.step(Event::Robot(state), now_s));
             }
             Ok(_) => {}
-            Err(e) => commands.extend(fault(
-                controller,
-                DeviceRole::Robot,
-                &e,
-                now_s,
-                &mut device_errors,
-            )),
+            Err(e) => commands.extend(fault(controller, DeviceRole::Robot, &e, now_s)),
         }
         match devices.markers.poll() {
             Ok(sets) => {
@@ -202,25 +193,13 @@ pub fn run_sweep(
                     commands.extend(controller.step(Event::Markers(set), now_s));
                 }
             }
-            Err(e) => commands.extend(fault(
-                controller,
-                DeviceRole::Markers,
-                &e,
-                now_s,
-                &mut device_errors,
-            )),
+            Err(e) => commands.extend(fault(controller, DeviceRole::Markers, &e, now_s)),
         }
         if controller.wants_camera() {
             match devices.camera.poll() {
                 Ok(Some(frame)) => commands.extend(controller.step(Event::Camera(Box::new(frame)), now_s)),
                 Ok(None) => {}
-                Err(e) => commands.extend(fault(
-                    controller,
-                    DeviceRole::Camera,
-                    &e,
-                    now_s,
-                    &mut device_errors,
-                )),
+                Err(e) => commands.extend(fault(controller, DeviceRole::Camera, &e, now_s)),
             }
         }
         match devices.ultrasound.poll() {
@@ -229,18 +208,12 @@ pub fn run_sweep(
                     commands.extend(controller.step(Event::Ultrasound(Box::new(frame)), now_s));
                 }
             }
-            Err(e) => commands.extend(fault(
-                controller,
-                DeviceRole::Ultrasound,
-                &e,
-                now_s,
-                &mut device_errors,
-            )),
+            Err(e) => commands.extend(fault(controller, DeviceRole::Ultrasound, &e, now_s)),
         }
         commands.extend(controller.step(Event::Tick, now_s));
         if now_s - started > options.max_duration_s && !controller.finished() {
             let limit_s = options.max_duration_s;
-            device_errors.push(format!("the sweep did not finish within {limit_s:.0} s"));
+            time_limit_error = Some(format!("the sweep did not finish within {limit_s:.0} s"));
             commands.extend(controller.step(Event::TimeLimit { limit_s }, now_s));
         }
         for command in commands {
@@ -267,7 +240,6 @@ pub fn run_sweep(
                 // A failed command ends the sweep (its own commands, a stop, are carried out), except a
                 // refusal on a stale state.
                 let message = error.to_string();
-                device_errors.push(message.clone());
                 // A driver refuses to move on a stale state (the iiwa's does): the robot holds, and that
                 // is the same fault as the late state itself, answered by halting while it lasts.
                 let stale = matches!(
@@ -303,6 +275,15 @@ pub fn run_sweep(
         pacing.advance(options.tick_s);
     }
     let recorded_frames = recorder.frames();
+    // The faults the sweep ended on: skipped and halted-while-stale ones are in the log's faults.
+    let device_errors = controller
+        .log()
+        .faults
+        .iter()
+        .filter(|f| f.response == FaultResponse::Aborted)
+        .map(|f| f.message.clone())
+        .chain(time_limit_error)
+        .collect();
     let mut result = live.finish(recorded_frames, device_errors)?;
     result.device_warnings = devices
         .ultrasound

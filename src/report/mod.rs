@@ -185,7 +185,7 @@ pub struct SweepReport {
     pub plan: PlanReport,
     /// RMS residual of the hand-eye calibration, mm.
     pub calibration_rms_mm: Option<f64>,
-    /// Device errors met.
+    /// The device errors the sweep ended on, and the time limit when it ran out.
     pub device_errors: Vec<String>,
     /// Every device fault with its time and the controller's response.
     pub faults: Vec<FaultReport>,

@@ -75,14 +75,12 @@ impl RobotArm for SimRobot {
                 violation,
             })?;
         // Like the iiwa driver: no motion on a state older than the envelope allows.
-        let age_s = world.time_s() - world.latest_state().time_s;
-        if age_s > limits.max_state_age_s {
+        if let Err(violation @ SafetyViolation::StaleState { .. }) =
+            limits.check_state(&world.latest_state(), world.time_s())
+        {
             return Err(DeviceError::Refused {
                 device: ROBOT_NAME.into(),
-                violation: SafetyViolation::StaleState {
-                    age_s,
-                    limit_s: limits.max_state_age_s,
-                },
+                violation,
             });
         }
         if command.max_speed_mm_s <= 0.0 {
@@ -99,8 +97,9 @@ impl RobotArm for SimRobot {
         let world = lock(&self.world);
         let state = world.latest_state();
         // Like the iiwa driver: a state older than the envelope allows is reported as late.
-        let age_s = world.time_s() - state.time_s;
-        if age_s > world.robot.options.limits.max_state_age_s {
+        if let Err(SafetyViolation::StaleState { age_s, .. }) =
+            world.robot.options.limits.check_state(&state, world.time_s())
+        {
             return Err(DeviceError::Timeout {
                 device: ROBOT_NAME.into(),
                 waited_s: age_s,
