@@ -26,7 +26,8 @@
 //! hide markers the re-registration needs, the controller lifts it first.
 //!
 //! Safety: every command passes the safety envelope (force cap, velocity cap, workspace box) before it
-//! leaves the controller; the drivers check again on their side.
+//! leaves the controller; the drivers check again on their side. A robot state over the force cap, or
+//! (once the controller moves the robot) with the probe outside the workspace box, ends the sweep.
 
 use std::collections::VecDeque;
 

@@ -62,6 +62,7 @@ impl SweepController {
             self.forces.pop_front();
         }
         let fresh = self.config.safety.check_state(&state, now_s);
+        let position = Point3::from(state.value.base_from_probe.translation.vector);
         self.latest_state = Some(state);
         match fresh {
             Err(SafetyViolation::StaleState { .. }) => return,
@@ -70,6 +71,23 @@ impl SweepController {
                 return;
             }
             Ok(()) => {}
+        }
+        // The envelope's age and force checks do not look at where the probe is. Before the first
+        // command (planning) the arm may be parked anywhere; from then on the probe outside the box means
+        // it is somewhere no command sent it (pushed, a wrong tool frame), and driving it back along the
+        // path would move it near the patient from a pose nobody checked.
+        if !matches!(self.phase, Phase::Planning | Phase::Done | Phase::Aborted)
+            && !self.config.safety.workspace().contains(&position)
+        {
+            self.abort(
+                format!(
+                    "safety: probe at ({:.1}, {:.1}, {:.1}) mm is outside the workspace box",
+                    position.x, position.y, position.z
+                ),
+                now_s,
+                out,
+            );
+            return;
         }
         if self.stale_since_s.take().is_some() && self.phase == Phase::Halted(HaltCause::StaleRobot) {
             self.phase = Phase::Approach {

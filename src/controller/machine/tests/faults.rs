@@ -1,19 +1,9 @@
-//! The controller's answer to each kind of device fault, on a simulated clock (the halting and resuming on
-//! a stale robot state itself is the tick's staleness check, the same as for a silent robot):
-//!
-//! | event                                   | expected                                                   |
-//! |-----------------------------------------|------------------------------------------------------------|
-//! | robot `Late` (stale state), repeated    | no abort; one fault record counting the repeats            |
-//! | robot `Late` again 2 s later            | a second record (each gap is reported)                     |
-//! | source `Malformed` / `Late`             | skipped: no abort, recorded                                |
-//! | source `Disconnected`, robot `Refused`  | abort with the robot stopped, the reason names the role    |
-//! | `CommandFailed` of any kind             | abort with the robot stopped                               |
-//! | `TimeLimit`                             | abort naming the limit                                     |
+//! Device faults (the table's first rows): the response depends on the role and the kind of fault only.
 
 use marus_pipeline::CameraIntrinsics;
 use nalgebra::Isometry3;
 
-use super::{Command, DeviceRole, Event, FaultKind, FaultResponse, Phase, SweepController};
+use super::super::{Command, DeviceRole, Event, FaultKind, FaultResponse, Phase, SweepController};
 use crate::controller::ControllerConfig;
 
 fn controller() -> SweepController {

@@ -1,0 +1,192 @@
+//! B-mode frames: recorded always, compounded only while sweeping in contact, after the holdback, and
+//! never when taken while the object moved; what a loss of contact does today.
+
+use marus_drivers::recording::SkipReason;
+use nalgebra::Vector3;
+
+use super::super::{Command, HaltCause, Phase};
+use super::script::{DT_S, FRAME_RATE_HZ, Motion, Rig, robot_commands, twin};
+use crate::controller::ControllerConfig;
+
+/// Acquisition times of the `Compound` commands with the time each left the controller.
+fn compounded(rig: &Rig) -> Vec<(f64, f64)> {
+    rig.emitted
+        .iter()
+        .filter_map(|e| match &e.command {
+            Command::Compound(frame) => Some((frame.timestamp_s, e.time_s)),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn frames_while_sweeping_are_recorded_and_compounded_after_the_holdback_and_others_only_recorded() {
+    let config = ControllerConfig::default();
+    let mut rig = Rig::planned(config.clone());
+    rig.ultrasound_online = true;
+    let sweep_s = rig
+        .run_until(30.0, |r| *r.phase() == Phase::Sweep)
+        .expect("sweeping");
+    rig.run_for(3.0);
+    let now = rig.now_s();
+    let log = rig.controller.log();
+    let recorded = rig.recorded();
+    // Every frame but the last holdback_s's has left as a record, compounded or not.
+    let held = log.frames_received - recorded.len();
+    let holdback_frames = config.holdback_s * FRAME_RATE_HZ;
+    assert!(
+        (held as f64 - holdback_frames).abs() <= 1.0,
+        "{held} frames held back"
+    );
+    for frame in &recorded {
+        let sweeping = frame.time_s >= sweep_s - 1e-9;
+        assert_eq!(frame.compounded, sweeping, "{:.2} s", frame.time_s);
+        if !sweeping {
+            assert_eq!(frame.skip_reason, Some(SkipReason::NotSweeping));
+        }
+    }
+    let compounded = compounded(&rig);
+    let expected = ((now - config.holdback_s - sweep_s) * FRAME_RATE_HZ).floor();
+    assert!(
+        (compounded.len() as f64 - expected).abs() <= 1.0,
+        "{} compounded, {expected} expected",
+        compounded.len()
+    );
+    for (acquired, released) in &compounded {
+        let held = released - acquired;
+        assert!(
+            (config.holdback_s - 1e-9..=config.holdback_s + DT_S + 1e-9).contains(&held),
+            "held {held:.3} s"
+        );
+    }
+    // Placed with the robot pose at the frame's own time (a state at every frame's time here).
+    for e in &rig.emitted {
+        let Command::Compound(frame) = &e.command else {
+            continue;
+        };
+        let state = rig
+            .states
+            .iter()
+            .find(|s| (s.time_s - frame.timestamp_s).abs() < 1e-9)
+            .expect("a state at the frame's time");
+        let expected = state.value.base_from_probe.to_homogeneous() * twin().probe_from_image;
+        let err = (frame.reference_from_image - expected).abs().max();
+        assert!(err < 1e-6, "{:.2} s: placed {err} mm off", frame.timestamp_s);
+        assert_eq!(frame.segment, 0);
+    }
+    assert_eq!(log.frames_compounded, compounded.len());
+}
+
+#[test]
+fn frames_between_a_motions_onset_and_its_detection_are_recorded_but_not_compounded() {
+    let config = ControllerConfig::default();
+    let mut rig = Rig::sweeping(config.clone());
+    rig.ultrasound_online = true;
+    rig.run_for(2.0);
+    let start_s = rig.now_s();
+    rig.motions
+        .push(Motion::shift(start_s, 1.0, Vector3::new(15.0, 0.0, 0.0)));
+    let halt_s = rig
+        .run_until(start_s + 2.0, |r| *r.phase() == Phase::Halted(HaltCause::Motion))
+        .expect("halted");
+    rig.run_for(config.holdback_s + 0.1);
+    let record = rig.controller.log().motions.last().expect("a record").clone();
+    assert!(record.onset_s < halt_s);
+    let recorded = rig.recorded();
+    let moving: Vec<_> = recorded
+        .iter()
+        .filter(|f| f.time_s >= record.onset_s - 1e-9 && f.time_s < halt_s - 1e-9)
+        .collect();
+    let expected = (halt_s - record.onset_s) * FRAME_RATE_HZ;
+    assert!(
+        (moving.len() as f64 - expected).abs() <= 1.0,
+        "{} frames between onset and detection, {expected:.1} expected",
+        moving.len()
+    );
+    for frame in &moving {
+        assert!(!frame.compounded, "{:.2} s", frame.time_s);
+        assert_eq!(
+            frame.skip_reason,
+            Some(SkipReason::ObjectMoving),
+            "{:.2} s",
+            frame.time_s
+        );
+    }
+    let before: Vec<_> = recorded
+        .iter()
+        .filter(|f| f.time_s < record.onset_s - 1e-9)
+        .collect();
+    assert!(before.len() >= 40, "{} frames before the onset", before.len());
+    assert!(
+        before.iter().all(|f| f.compounded),
+        "frames before the onset are compounded"
+    );
+    let latest_compounded = compounded(&rig)
+        .iter()
+        .map(|(t, _)| *t)
+        .fold(f64::NEG_INFINITY, f64::max);
+    assert!(
+        latest_compounded < record.onset_s,
+        "nothing from the onset on is compounded"
+    );
+}
+
+#[test]
+fn a_contact_force_that_drops_to_zero_keeps_the_sweep_going_and_its_frames_are_not_compounded() {
+    let config = ControllerConfig::default();
+    let mut rig = Rig::sweeping(config.clone());
+    rig.ultrasound_online = true;
+    rig.run_for(2.0);
+    let lost_s = rig.now_s() + DT_S;
+    rig.arm.force_override = Some(0.0);
+    let progress_before = rig.controller.status().progress;
+    rig.run_for(0.5);
+    let regained_s = rig.now_s() + DT_S;
+    rig.arm.force_override = None;
+    rig.run_for(config.holdback_s + 1.0);
+    // No halt and no abort: the robot is still commanded along the path in force mode, so its own
+    // force control presses back onto the surface.
+    assert_eq!(*rig.phase(), Phase::Sweep);
+    assert!(
+        rig.phases.iter().all(|(t, _)| *t < lost_s),
+        "no phase change: {:?}",
+        rig.phases
+    );
+    for (e, c) in robot_commands(rig.since(lost_s)) {
+        assert_eq!(
+            c.contact_force_n,
+            Some(config.contact_force_n),
+            "{:.2} s",
+            e.time_s
+        );
+    }
+    assert!(rig.controller.status().progress > progress_before);
+    let recorded = rig.recorded();
+    let without: Vec<_> = recorded
+        .iter()
+        .filter(|f| f.time_s >= lost_s - 1e-9 && f.time_s < regained_s - 1e-9)
+        .collect();
+    assert!(
+        (12..=13).contains(&without.len()),
+        "{} frames in the 0.5 s without contact",
+        without.len()
+    );
+    for frame in &without {
+        assert!(!frame.compounded);
+        assert_eq!(frame.skip_reason, Some(SkipReason::NoContact));
+        assert_eq!(frame.contact_force_n, Some(0.0));
+    }
+    let after: Vec<_> = recorded
+        .iter()
+        .filter(|f| f.time_s >= regained_s - 1e-9)
+        .collect();
+    assert!(
+        after.len() >= 20,
+        "{} frames after the contact came back",
+        after.len()
+    );
+    assert!(
+        after.iter().all(|f| f.compounded),
+        "compounding resumes with the contact"
+    );
+}
