@@ -28,12 +28,8 @@ fn marker_centroid() -> Point3<f64> {
 /// Asserts the rig halted for `cause` in one step that stopped the robot, and that no motion command
 /// left the controller from then until `until_s`.
 fn assert_halted_still(rig: &Rig, halt_s: f64, until_s: f64) {
-    let at_halt: Vec<_> = rig
-        .emitted
-        .iter()
-        .filter(|e| (e.time_s - halt_s).abs() < 1e-9)
-        .collect();
-    assert!(stops(at_halt.iter().copied()), "the halting step stops the robot");
+    let at_halt = rig.emitted.iter().filter(|e| (e.time_s - halt_s).abs() < 1e-9);
+    assert!(stops(at_halt), "the halting step stops the robot");
     let moves = robot_commands(
         rig.emitted
             .iter()

@@ -12,15 +12,8 @@ use crate::controller::ControllerConfig;
 /// commanded after it.
 fn assert_aborted_and_stopped(rig: &Rig, aborted_s: f64) {
     assert_eq!(*rig.phase(), Phase::Aborted);
-    let at_abort: Vec<_> = rig
-        .emitted
-        .iter()
-        .filter(|e| (e.time_s - aborted_s).abs() < 1e-9)
-        .collect();
-    assert!(
-        stops(at_abort.iter().copied()),
-        "the aborting step stops the robot"
-    );
+    let at_abort = rig.emitted.iter().filter(|e| (e.time_s - aborted_s).abs() < 1e-9);
+    assert!(stops(at_abort), "the aborting step stops the robot");
     let after = robot_commands(
         rig.emitted
             .iter()
