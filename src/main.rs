@@ -30,6 +30,8 @@ enum Command {
     Demo(cli::sweep::DemoArgs),
     /// Compound a live PLUS Server / SUPRA OpenIGTLink stream; optionally serve it to 3D Slicer.
     Live(cli::live::LiveArgs),
+    /// Rebuild the recording and the volumes of a sweep folder whose run died, from its journal.
+    Recover(cli::recover::RecoverArgs),
     /// Run one of the paper's experiments on the digital twin (`motion`: Sec. III-B).
     Experiment(cli::experiment::ExperimentArgs),
 }
@@ -57,6 +59,7 @@ fn main() -> anyhow::Result<()> {
         Command::Sweep(args) => cli::sweep::run_sweep(&args),
         Command::Demo(args) => cli::sweep::run_demo(&args),
         Command::Live(args) => cli::live::run(&args),
+        Command::Recover(args) => cli::recover::run(&args),
         Command::Experiment(args) => cli::experiment::run(&args),
     }
 }

@@ -25,6 +25,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::controller::machine::{DeviceRole, FaultKind, FaultResponse};
 use crate::controller::{Command, Event, SweepController};
+use crate::interrupt::StopRequest;
 
 /// The devices of one sweep, one per role.
 pub struct Devices<'a> {
@@ -158,16 +159,19 @@ impl RunResult {
     }
 }
 
-/// Runs one sweep to its end (done or aborted). `observe` is called after every loop iteration with the
-/// controller (for progress displays and the digital twin's progress-triggered motions).
+/// Runs one sweep to its end (done, aborted or interrupted through `stop`). `observe` is called after
+/// every loop iteration with the controller (for progress displays and the digital twin's
+/// progress-triggered motions).
 pub fn run_sweep(
     devices: &mut Devices<'_>,
     pacing: &mut dyn Pacing,
     controller: &mut SweepController,
     recorder: &mut RecordingWriter,
     options: &RunOptions,
+    stop: &StopRequest,
     observe: &mut dyn FnMut(&SweepController, f64),
 ) -> Result<RunResult, RunError> {
+    let mut interrupted = false;
     let mut live = LiveVolume::new(options);
     let mut time_limit_error = None;
     let mut last_robot_time = f64::NEG_INFINITY;
@@ -210,6 +214,10 @@ pub fn run_sweep(
             }
             Err(e) => commands.extend(fault(controller, DeviceRole::Ultrasound, &e, now_s)),
         }
+        if !interrupted && let Some(by) = stop.requested_by() {
+            interrupted = true;
+            commands.extend(controller.step(Event::Interrupt { by }, now_s));
+        }
         commands.extend(controller.step(Event::Tick, now_s));
         if now_s - started > options.max_duration_s && !controller.finished() {
             let limit_s = options.max_duration_s;
@@ -219,7 +227,13 @@ pub fn run_sweep(
         for command in commands {
             let follow_up = match command {
                 Command::Robot(command) => devices.robot.command(&command).err(),
-                Command::StopRobot => devices.robot.stop().err(),
+                Command::StopRobot => {
+                    let stopped = devices.robot.stop();
+                    if interrupted && stopped.is_ok() {
+                        stop.note_stop_sent();
+                    }
+                    stopped.err()
+                }
                 Command::Compound(frame) => {
                     live.add(&frame, controller)?;
                     None
@@ -407,19 +421,18 @@ fn planned_geometry(
     )?)
 }
 
-/// The same frames compounded without motion compensation (what a conventional robotic system would give):
-/// every segment mapped with the first segment's correction, on PLUS's automatic extent. Returns the
-/// volume and its accumulation buffer.
+/// A run's frames (segment-local poses, as [`RunResult::frames`]) compounded without motion compensation
+/// (what a conventional robotic system would give): every segment mapped with the first segment's
+/// correction, on PLUS's automatic extent. Returns the volume and its accumulation buffer.
 pub fn uncompensated_volume(
-    result: &RunResult,
+    frames: &[TrackedFrame],
     object_from_base: &Isometry3<f64>,
     options: &RunOptions,
 ) -> Result<Option<(Volume, Vec<u16>)>, CompoundError> {
-    if result.frames.is_empty() {
+    if frames.is_empty() {
         return Ok(None);
     }
-    let frames: Vec<TrackedFrame> = result
-        .frames
+    let frames: Vec<TrackedFrame> = frames
         .iter()
         .map(|f| TrackedFrame {
             reference_from_image: object_from_base.to_homogeneous() * f.reference_from_image,

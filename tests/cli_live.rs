@@ -283,3 +283,127 @@ fn check_lists_what_the_sender_sends_and_names_the_missing_image_device() {
         "{stdout}"
     );
 }
+
+/// A peer that answers every connection with `bytes` and hangs up a little later.
+fn peer_sending(bytes: Vec<u8>) -> u16 {
+    use std::io::Write as _;
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    std::thread::spawn(move || {
+        for mut stream in listener.incoming().flatten() {
+            let _ = stream.write_all(&bytes);
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+    });
+    port
+}
+
+/// A well-formed message of `type_name` with `body`, as raw bytes.
+fn raw_message(type_name: &str, body: &[u8]) -> Vec<u8> {
+    use marus_drivers::igtl::{Header, IgtlTimestamp, crc64};
+    let header = Header {
+        version: 1,
+        type_name: type_name.to_owned(),
+        device_name: "Image_Reference".to_owned(),
+        timestamp: IgtlTimestamp::UNSET,
+        body_size: body.len() as u64,
+        crc: crc64(body),
+    };
+    let mut bytes = header.encode().unwrap().to_vec();
+    bytes.extend_from_slice(body);
+    bytes
+}
+
+/// `marus live` against `port` with a 60 s budget: it must fail; returns what it said and how long it took.
+fn live_fails_against(port: u16, dir: &Path) -> (String, std::time::Duration) {
+    let started = std::time::Instant::now();
+    let out = marus(&[
+        "live",
+        "--connect",
+        &format!("127.0.0.1:{port}"),
+        "--seconds",
+        "60",
+        "--backend",
+        "cpu",
+        "--output",
+        dir.join("live.mha").to_str().unwrap(),
+    ]);
+    let text = printed(&out);
+    assert!(
+        !out.status.success(),
+        "marus live succeeded against garbage:\n{text}"
+    );
+    (text, started.elapsed())
+}
+
+#[test]
+fn live_names_what_a_garbage_peer_sends_instead_of_waiting_out_its_time() {
+    let dir = support::temp_dir("marus-live-garbage");
+    let mut four_gib_claim = raw_message("IMAGE", &[]);
+    four_gib_claim[42..50].copy_from_slice(&(4u64 << 30).to_be_bytes());
+    let mut wrong_crc = raw_message("STRING", b"\x00\x03\x00\x05hello");
+    wrong_crc[57] ^= 0xff;
+    let cut_header = raw_message("STRING", b"\x00\x03\x00\x05hello")[..30].to_vec();
+    // A fixed pseudo-random byte string (xorshift), so that a failure can be reproduced.
+    let mut x = 0x2545_f491_4f6c_dd1d_u64;
+    let random: Vec<u8> = (0..512)
+        .map(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 24) as u8
+        })
+        .collect();
+    let cases = [
+        (
+            "a 4 GiB body claim",
+            four_gib_claim,
+            "announces a 4294967296-byte body, over the cap",
+        ),
+        ("wrong CRCs", wrong_crc.repeat(8), "CRC mismatch"),
+        ("a cut header", cut_header, "closed after 30 of 58 bytes"),
+        ("random bytes", random, "sent no well-formed OpenIGTLink message"),
+    ];
+    for (what, bytes, said) in cases {
+        let port = peer_sending(bytes);
+        let (text, took) = live_fails_against(port, dir.path());
+        assert!(
+            text.contains("sent no well-formed OpenIGTLink message") && text.contains(said),
+            "{what}: marus live said\n{text}"
+        );
+        // The budget was 60 s: the peer was judged on what it sent, not on the clock.
+        assert!(took.as_secs_f64() < 30.0, "{what}: {took:?}");
+        assert!(
+            !dir.path().join("live.mha").exists(),
+            "{what}: a volume was written"
+        );
+    }
+}
+
+#[test]
+fn live_says_what_arrived_when_a_peer_sends_only_messages_it_cannot_use() {
+    let dir = support::temp_dir("marus-live-unknown");
+    let port = peer_sending(raw_message("FOOBAR", b"what is this").repeat(20));
+    let out = marus(&[
+        "live",
+        "--connect",
+        &format!("127.0.0.1:{port}"),
+        "--seconds",
+        "2",
+        "--backend",
+        "cpu",
+        "--output",
+        dir.path().join("live.mha").to_str().unwrap(),
+    ]);
+    let text = printed(&out);
+    assert!(!out.status.success(), "{text}");
+    // Every connection gets 20 messages; at least one connection was made in 2 s.
+    let received: u64 = text
+        .split("well-formed message(s)")
+        .next()
+        .and_then(|head| head.rsplit(' ').nth(1))
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no count of well-formed messages in\n{text}"));
+    assert!(received >= 20, "{received} well-formed messages counted:\n{text}");
+    assert!(text.contains("no frame arrived from"), "{text}");
+}

@@ -16,34 +16,10 @@ use std::path::Path;
 
 use marus::runner::RunOptions;
 use marus::session::twin::{TwinOptions, run_twin_sweep};
-use marus_drivers::sim::Scenario;
-use marus_drivers::sim::scenario::MotionSpec;
 use marus_engine::Volume;
 use marus_engine::compound::BackendChoice;
 use serde_json::Value;
-use support::{marus_command, temp_dir, volume, voxel_difference};
-
-fn short_scenario() -> Scenario {
-    let mut scenario = Scenario::default();
-    scenario.line.points_xy_mm = vec![[-50.0, -3.0], [0.0, 2.0], [50.0, 3.0]];
-    scenario.markers.points_xy_mm = vec![
-        [-65.0, -3.0],
-        [65.0, 3.0],
-        [-60.0, 40.0],
-        [20.0, -42.0],
-        [90.0, 38.0],
-    ];
-    scenario.sweep.speed_mm_s = 20.0;
-    scenario.motions = vec![MotionSpec {
-        at_progress: 0.5,
-        translate_mm: [0.0, 30.0, 0.0],
-        rotate_axis: [0.0, 0.0, 1.0],
-        rotate_deg: 0.0,
-        about_mm: [0.0, 0.0, 0.0],
-        duration_s: 1.0,
-    }];
-    scenario
-}
+use support::{marus_command, short_scenario, temp_dir, volume, voxel_difference};
 
 fn report(dir: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap()

@@ -1,5 +1,6 @@
 //! End-to-end sweeps on the digital twin: no motion, a translation, a rotation, a motion too large to
-//! resume, markers hidden from the camera, and a robot whose force reading has the other sign. Each runs the whole system (planning from the
+//! resume, markers hidden from the camera, markers a motion carries under the arm, a gap in the robot's
+//! state, and a robot whose force reading has the other sign. Each runs the whole system (planning from the
 //! rendered camera frame, force-controlled sweep, live compounding, motion monitor, re-registration,
 //! step-wise compounding) and checks measured errors against the ground truth of the twin.
 //!
@@ -361,4 +362,50 @@ fn a_gap_in_the_robot_state_halts_the_sweep_until_the_state_is_back() {
         t += 0.02;
     }
     assert!(report.abort_reason.is_none());
+}
+
+/// A 120 mm shift across the block halfway carries two markers under the forearm, which leaves the
+/// probe towards +y: after the halt only three markers are in view, too few to re-register. Lifting the
+/// probe along its axis does not uncover them; the controller then sends the probe to where it stood at
+/// the start (where the camera saw every marker), the markers hidden during the motion are recognised
+/// where the three in view say they must be, the object is re-registered, and the sweep resumes and is
+/// done with a continuous vessel.
+#[test]
+fn markers_carried_under_the_arm_by_a_motion_are_uncovered_and_the_sweep_is_done() {
+    let motion = MotionSpec {
+        at_progress: 0.5,
+        translate_mm: [0.0, 120.0, 0.0],
+        duration_s: 2.0,
+        ..MotionSpec::default()
+    };
+    let mut scenario = scenario(vec![motion]);
+    scenario.markers.points_xy_mm = vec![
+        [-155.0, -5.0],
+        [155.0, 4.0],
+        [-60.0, 40.0],
+        [0.0, -48.0],
+        [-25.0, -38.0],
+    ];
+    let (sweep, _dir) = run("under-the-arm", scenario, &options());
+    let report = &sweep.report;
+    let note_at = |text: &str| {
+        report
+            .timeline
+            .iter()
+            .find(|(_, note)| note.starts_with(text))
+            .map(|(t, _)| *t)
+    };
+    let lifted = note_at("lifting the probe: only 3 markers in view").expect("the probe was lifted first");
+    let parked = note_at("moving the probe to its start pose: still only 3 markers in view")
+        .expect("then sent back to its start pose");
+    let reregistered =
+        note_at("monitor: re-registered on markers [0, 1, 2, 3, 4]").expect("re-registered on all five");
+    assert!(
+        lifted < parked && parked < reregistered,
+        "{lifted:.2} {parked:.2} {reregistered:.2}"
+    );
+    assert_completed_sweep(report, &sweep, 2);
+    let m = &report.motions[0];
+    assert_eq!(m.decision, Some("resume"));
+    assert!(m.path_error_mm.unwrap() < 1.5, "path error {:?}", m.path_error_mm);
 }

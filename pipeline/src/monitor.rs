@@ -304,7 +304,7 @@ impl Monitor {
                 .collect();
         }
         let moving = matches!(self.state, MonitorState::WaitingForStill { .. });
-        let expected: Vec<Option<Point3<f64>>> = (0..ids.len())
+        let mut expected: Vec<Option<Point3<f64>>> = (0..ids.len())
             .map(|k| match (self.history[k].back(), &self.reference) {
                 (Some(&(t, p)), _) if time_s - t <= self.params.lost_timeout_s => Some(p),
                 _ if moving => None,
@@ -313,6 +313,7 @@ impl Monitor {
                 (None, None) => None,
             })
             .collect();
+        self.predict_unseen(&mut expected, time_s);
         let cost: Vec<Vec<f64>> = expected
             .iter()
             .map(|e| {
@@ -332,6 +333,34 @@ impl Monitor {
                 })
             })
             .collect()
+    }
+
+    /// Where the markers not seen lately should be: the rigid motion that takes the reference positions
+    /// of the markers in view to where they are now, applied to the others' reference positions. A
+    /// marker hidden while the object moved (under the arm, say) comes back far from where it was last
+    /// seen; without the prediction it could never be told apart again. Needs three markers in view.
+    fn predict_unseen(&self, expected: &mut [Option<Point3<f64>>], time_s: f64) {
+        let Some(reference) = &self.reference else { return };
+        if expected.iter().all(Option::is_some) {
+            return;
+        }
+        let recent = |k: usize| {
+            self.history[k]
+                .back()
+                .filter(|(t, _)| time_s - t <= self.params.lost_timeout_s)
+                .map(|(_, p)| *p)
+        };
+        let (from, to): (Vec<Point3<f64>>, Vec<Point3<f64>>) = (0..expected.len())
+            .filter_map(|k| recent(k).map(|p| (reference[k], p)))
+            .unzip();
+        let Ok(now_from_reference) = crate::calibration::rigid::fit_rigid(&from, &to, 3) else {
+            return;
+        };
+        for (k, e) in expected.iter_mut().enumerate() {
+            if e.is_none() {
+                *e = Some(now_from_reference * reference[k]);
+            }
+        }
     }
 
     /// One camera frame: the markers seen in it (unknown ids are ignored) at acquisition time

@@ -17,6 +17,9 @@
 //! one are counted and reported (and the run fails if any frame was lost that way, unless
 //! `--allow-drops`).
 //!
+//! SIGINT or SIGTERM ends the run early: the frames received so far are compounded and written, and the
+//! process exits with 128 + the signal's number (a second signal quits at once).
+//!
 //! `--check` is the bring-up check of a sender (SUPRA or PLUS Server): it lists every message type and
 //! device name that arrives within `--seconds`, with counts, rates and image geometry, and says whether
 //! the IMAGE device marus would use is among them. It compounds and writes nothing.
@@ -162,13 +165,17 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<()> {
         .transpose()
         .context("starting the 3D Slicer server (--serve)")?;
     let mut live = GrowingVolume::new(config, options, spec);
+    let stop = marus::interrupt::stop_on_signals().context("installing the SIGINT/SIGTERM handler")?;
+    // No robot here: a second signal has no stop command to wait for.
+    stop.note_stop_sent();
 
     let started = Instant::now();
     let mut last_served = Instant::now();
     let mut received = 0u64;
     let mut first_frame_at = None;
     let done = |received: u64, started: Instant| {
-        args.frames.is_some_and(|n| received >= n)
+        stop.requested_by().is_some()
+            || args.frames.is_some_and(|n| received >= n)
             || args.seconds.is_some_and(|s| started.elapsed().as_secs_f64() >= s)
     };
     let mut told_unexpected = false;
@@ -176,6 +183,13 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<()> {
         let frames = source.poll()?;
         if frames.is_empty() {
             std::thread::sleep(Duration::from_millis(2));
+        }
+        // A peer that answers with nothing but garbage will not get better: say what it sends now
+        // instead of waiting out --seconds.
+        if received == 0
+            && let Some(problem) = source.unusable_peer()
+        {
+            bail!("{problem}");
         }
         // Said at once, not only at the end: with the wrong name the stream looks healthy (TRANSFORMs
         // keep arriving) while no frame is ever compounded.
@@ -228,6 +242,27 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<()> {
     let lost = source.dropped_frames();
     let rebuilds = live.rebuilds();
     let live_seconds = first_frame_at.map_or(0.0, |t| t.elapsed().as_secs_f64());
+    if received == 0
+        && let Some(by) = stop.requested_by()
+    {
+        eprintln!("interrupted by {by} before any frame arrived: nothing written");
+        std::process::exit(stop.exit_code().unwrap_or(1));
+    }
+    if received == 0 {
+        let s = source.stats();
+        bail!(
+            "no frame arrived from {} in {:.1} s: {} connection(s), {} well-formed message(s) ({} IMAGE from \
+             other devices, {} unusable images), {} rejected; last problem: {}",
+            args.connect,
+            started.elapsed().as_secs_f64(),
+            s.connections,
+            s.messages_received,
+            s.images_from_other_devices,
+            s.frames_unusable,
+            s.messages_rejected,
+            source.last_problem().unwrap_or("none")
+        );
+    }
     let finish_started = Instant::now();
     let result = live.finish()?;
     let volume = &result.volume;
@@ -272,6 +307,10 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<()> {
     }
     if let Some(problem) = source.last_problem() {
         println!("last stream problem: {problem}");
+    }
+    if let Some(by) = stop.requested_by() {
+        println!("interrupted by {by}: the volume holds the frames received until then");
+        std::process::exit(stop.exit_code().unwrap_or(1));
     }
     if lost > 0 && !args.allow_drops {
         bail!(

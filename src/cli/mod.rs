@@ -5,5 +5,6 @@ pub mod compound;
 pub mod experiment;
 pub mod live;
 pub mod plan;
+pub mod recover;
 pub mod register;
 pub mod sweep;

@@ -3,11 +3,14 @@
 //! (and what a replay needs: `robot.jsonl`, `markers.jsonl`, `camera/`, `replay.toml`).
 //! `marus sweep --config SYSTEM.toml --output DIR`: the same sweep on the devices the file names per role
 //! (replay, the real robot, probe and camera, or the twin); see `docs/SYSTEM.example.toml`.
+//! SIGINT or SIGTERM stops the robot and ends the sweep as `interrupted`, everything written (a second
+//! one quits at once); the process then exits with 128 + the signal's number.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
 use indicatif::{ProgressBar, ProgressStyle};
+use marus::interrupt::{StopRequest, stop_on_signals as stop_on_signals_of_process};
 use marus::runner::RunOptions;
 use marus::session::system::{RunOverrides, run_system};
 use marus::session::twin::{TwinOptions, run_twin_sweep};
@@ -75,7 +78,7 @@ pub fn run_demo(args: &DemoArgs) -> anyhow::Result<()> {
 }
 
 /// The command line's spacing, method and backend, checked (`None` where not given).
-fn overrides(common: &CommonArgs) -> anyhow::Result<RunOverrides> {
+pub(crate) fn overrides(common: &CommonArgs) -> anyhow::Result<RunOverrides> {
     let method = common
         .method
         .as_deref()
@@ -98,13 +101,29 @@ fn overrides(common: &CommonArgs) -> anyhow::Result<RunOverrides> {
         spacing_mm: common.spacing,
         method,
         backend,
+        stop: StopRequest::new(),
     })
 }
 
-fn twin_options(common: &CommonArgs) -> anyhow::Result<TwinOptions> {
+fn twin_options(common: &CommonArgs, stop: StopRequest) -> anyhow::Result<TwinOptions> {
     let mut run = RunOptions::default();
     overrides(common)?.apply(&mut run);
-    Ok(TwinOptions::with_run(run))
+    let mut options = TwinOptions::with_run(run);
+    options.stop = stop;
+    Ok(options)
+}
+
+/// SIGINT and SIGTERM stop the sweep instead of killing the process (see [`marus::interrupt`]).
+fn stop_on_signals() -> anyhow::Result<StopRequest> {
+    stop_on_signals_of_process().context("installing the SIGINT/SIGTERM handler")
+}
+
+/// An interrupted sweep has written everything, but did not finish: the process says so in its status
+/// (128 + the signal's number, as a shell reports a process its signal ended).
+fn exit_if_interrupted(report: &marus::report::SweepReport, stop: &StopRequest) {
+    if report.outcome == "interrupted" {
+        std::process::exit(stop.exit_code().unwrap_or(1));
+    }
 }
 
 fn progress_bar(common: &CommonArgs) -> ProgressBar {
@@ -121,23 +140,27 @@ fn progress_bar(common: &CommonArgs) -> ProgressBar {
 }
 
 fn run(scenario: Scenario, output: &Path, common: &CommonArgs) -> anyhow::Result<()> {
-    let options = twin_options(common)?;
+    let stop = stop_on_signals()?;
+    let options = twin_options(common, stop.clone())?;
     let bar = progress_bar(common);
     let mut progress = progress_display(&bar);
     let sweep = run_twin_sweep(scenario, &options, output, &mut progress)?;
     let (report, files) = (sweep.report, sweep.files);
     bar.finish_and_clear();
     print_summary(&report, &files, output);
+    exit_if_interrupted(&report, &stop);
     Ok(())
 }
 
 fn run_configured(config: &Path, output: &Path, common: &CommonArgs) -> anyhow::Result<()> {
-    let overrides = overrides(common)?;
+    let mut overrides = overrides(common)?;
+    overrides.stop = stop_on_signals()?;
     let bar = progress_bar(common);
     let mut progress = progress_display(&bar);
     let outcome = run_system(config, &overrides, output, &mut progress)?;
     bar.finish_and_clear();
     print_summary(&outcome.report, &outcome.files, output);
+    exit_if_interrupted(&outcome.report, &overrides.stop);
     Ok(())
 }
 

@@ -43,6 +43,11 @@ pub struct ControllerConfig {
     pub robot_stale_abort_s: f64,
     /// Markers lost (or the camera silent) for this long ends the sweep, s.
     pub blind_abort_s: f64,
+    /// No B-mode frame for this long while imaging (a stalled or cut stream) halts the sweep, so the
+    /// volume gets no gap; it resumes before the last frame's place when frames arrive again, s.
+    pub ultrasound_timeout_s: f64,
+    /// Halted for want of B-mode frames this long (the source reconnecting) ends the sweep, s.
+    pub ultrasound_abort_s: f64,
     /// Camera frames tried for planning before giving up.
     pub planning_attempts: usize,
     /// Plan/monitor markers within this distance of a marker-source observation are the same marker, mm.
@@ -77,6 +82,8 @@ impl Default for ControllerConfig {
             camera_timeout_s: 0.2,
             robot_stale_abort_s: 2.0,
             blind_abort_s: 60.0,
+            ultrasound_timeout_s: 0.5,
+            ultrasound_abort_s: 10.0,
             planning_attempts: 5,
             marker_association_mm: 15.0,
             safety: SafetyLimits::default(),
@@ -106,6 +113,8 @@ impl ControllerConfig {
             ("camera_timeout_s", self.camera_timeout_s),
             ("robot_stale_abort_s", self.robot_stale_abort_s),
             ("blind_abort_s", self.blind_abort_s),
+            ("ultrasound_timeout_s", self.ultrasound_timeout_s),
+            ("ultrasound_abort_s", self.ultrasound_abort_s),
             ("marker_association_mm", self.marker_association_mm),
         ] {
             positive(key, value)?;

@@ -4,7 +4,7 @@
 //!
 //! `report.json` (lengths mm, times s):
 //! ```text
-//! { outcome, abort_reason, segments, frames, frames_compounded, frames_skipped{...},
+//! { outcome (done | aborted | interrupted), abort_reason, segments, frames, frames_compounded, frames_skipped{...},
 //!   motions: [{cause, onset_s, detected_s, halted_s, stop_latency_ms, e_mc_mm, e_mc_paper_mm, decision,
 //!              path_error_mm, expected_path_error_mm, excluded_markers}],
 //!   trajectory_error_mm: {computed: {mean, sd, max, n}, executed: {mean, sd, max, n}},
@@ -56,14 +56,14 @@ pub struct FaultReport {
     pub kind: &'static str,
     /// The device's words.
     pub message: String,
-    /// `halt_while_stale`, `skipped` or `aborted`.
+    /// `halt_while_stale`, `halt_while_silent`, `skipped` or `aborted`.
     pub response: &'static str,
 }
 
-/// One motion (or marker loss / robot silence) and how it was handled.
+/// One halt (a motion, a marker loss, a silent robot or ultrasound stream) and how it was handled.
 #[derive(Debug, Clone, Serialize)]
 pub struct MotionReport {
-    /// `motion`, `markers_lost` or `robot_silent`.
+    /// `motion`, `markers_lost`, `robot_silent` or `ultrasound_silent`.
     pub cause: &'static str,
     /// Estimated onset, s.
     pub onset_s: f64,
@@ -200,6 +200,7 @@ fn cause_name(cause: HaltCause) -> &'static str {
         HaltCause::Motion => "motion",
         HaltCause::MarkersLost => "markers_lost",
         HaltCause::StaleRobot => "robot_silent",
+        HaltCause::UltrasoundSilent => "ultrasound_silent",
     }
 }
 
@@ -226,6 +227,8 @@ pub fn build(
     let log = controller.log();
     let outcome = if *controller.phase() == Phase::Done {
         "done"
+    } else if log.interrupted_by.is_some() {
+        "interrupted"
     } else {
         "aborted"
     };

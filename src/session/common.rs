@@ -19,6 +19,7 @@ use marus_engine::io::{VolumeWriteOptions, write_volume};
 use nalgebra::Isometry3;
 
 use crate::controller::{ControllerConfig, SweepController};
+use crate::interrupt::StopRequest;
 use crate::report::{self, SweepReport, Truth};
 use crate::runner::{Devices, Pacing, RunOptions, RunResult, run_sweep, uncompensated_volume};
 
@@ -117,6 +118,8 @@ pub struct SessionRun<'a> {
     pub clock: Arc<dyn Clock>,
     /// Write `robot.jsonl`, `markers.jsonl`, `camera/` and `replay.toml`.
     pub save_replay_inputs: bool,
+    /// The operator's stop (signals); a run nobody can interrupt gets a fresh one.
+    pub stop: StopRequest,
 }
 
 /// A session's outcome.
@@ -175,6 +178,7 @@ pub fn run_session(
             controller,
             &mut recorder,
             session.run_options,
+            &session.stop,
             observe,
         )
     } else {
@@ -184,6 +188,7 @@ pub fn run_session(
             controller,
             &mut recorder,
             session.run_options,
+            &session.stop,
             observe,
         )
     };
@@ -228,7 +233,7 @@ fn write_outputs(
         .map(|v| write("volume.mha", v))
         .transpose()?;
     let uncompensated_name = output("volume_uncompensated.mha");
-    let uncompensated = uncompensated_volume(result, &session.object_from_base, session.run_options)
+    let uncompensated = uncompensated_volume(&result.frames, &session.object_from_base, session.run_options)
         .map_err(|e| output_error(&uncompensated_name)(e))?;
     let uncompensated_path = uncompensated
         .as_ref()

@@ -29,6 +29,7 @@ use serde::Deserialize as _;
 pub use super::common::{SessionError, SweepFiles};
 use super::common::{SessionRun, run_session};
 use crate::controller::{ControllerConfig, SweepController};
+use crate::interrupt::StopRequest;
 use crate::report::{SweepReport, Truth};
 use crate::runner::{Devices, Pacing, RunOptions};
 
@@ -59,6 +60,8 @@ pub struct TwinOptions {
     pub calibration_noise_mm: f64,
     /// The twin's own settings (robot, probe, camera, markers).
     pub sim: SimOptions,
+    /// The operator's stop (signals).
+    pub stop: StopRequest,
 }
 
 /// The paper's hand-eye calibration residuals are a few tenths of a millimetre; the twin's calibration
@@ -78,6 +81,7 @@ impl TwinOptions {
             run,
             calibration_noise_mm: TWIN_CALIBRATION_NOISE_MM,
             sim: SimOptions::default(),
+            stop: StopRequest::new(),
         }
     }
 }
@@ -230,6 +234,7 @@ pub fn run_twin_sweep(
         calibration_rms_mm: Some(calibration_rms_mm),
         clock: Arc::new(sim.clock.clone()),
         save_replay_inputs: true,
+        stop: options.stop.clone(),
     };
     let outcome = run_session(&mut devices, &mut pacing, &mut controller, &session, &mut observe)?;
     Ok(TwinSweep {

@@ -1,6 +1,6 @@
 //! Helpers shared by the end-to-end tests in `tests/` (each uses it with `mod support;`): running the
 //! `marus` binary, temporary folders, reading volumes and counting the voxels two volumes differ in,
-//! and the JSON shapes the CLI reads and writes (points, row-major matrices).
+//! the JSON shapes the CLI reads and writes (points, row-major matrices), and a short twin scenario.
 
 // Every test binary compiles this module whole and uses only part of it.
 #![allow(dead_code)]
@@ -8,6 +8,8 @@
 use std::path::Path;
 use std::process::{Command, Output};
 
+use marus_drivers::sim::Scenario;
+use marus_drivers::sim::scenario::MotionSpec;
 use marus_engine::Volume;
 use marus_engine::io::{ReadLimits, read_volume};
 use nalgebra::{Isometry3, Matrix4, Point3};
@@ -74,4 +76,28 @@ pub fn isometry(result: &Value, key: &str) -> Isometry3<f64> {
         .collect();
     assert_eq!(values.len(), 16, "`{key}`");
     nalgebra::try_convert(Matrix4::from_row_slice(&values)).expect("a rigid transform")
+}
+
+/// A short twin sweep: a 100 mm line at 20 mm/s, five markers, one 30 mm translation halfway. It keeps a
+/// debug test's sweep within a minute or two on two cores.
+pub fn short_scenario() -> Scenario {
+    let mut scenario = Scenario::default();
+    scenario.line.points_xy_mm = vec![[-50.0, -3.0], [0.0, 2.0], [50.0, 3.0]];
+    scenario.markers.points_xy_mm = vec![
+        [-65.0, -3.0],
+        [65.0, 3.0],
+        [-60.0, 40.0],
+        [20.0, -42.0],
+        [90.0, 38.0],
+    ];
+    scenario.sweep.speed_mm_s = 20.0;
+    scenario.motions = vec![MotionSpec {
+        at_progress: 0.5,
+        translate_mm: [0.0, 30.0, 0.0],
+        rotate_axis: [0.0, 0.0, 1.0],
+        rotate_deg: 0.0,
+        about_mm: [0.0, 0.0, 0.0],
+        duration_s: 1.0,
+    }];
+    scenario
 }

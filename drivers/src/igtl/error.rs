@@ -110,6 +110,12 @@ impl IgtlError {
         )
     }
 
+    /// Whether the peer caused it by what it sent (not OpenIGTLink, too large, cut short), rather than by
+    /// hanging up cleanly or a socket failure.
+    pub fn is_peer_fault(&self) -> bool {
+        !matches!(self, IgtlError::Closed | IgtlError::Io(_))
+    }
+
     /// Whether this was a read timeout with nothing lost (no byte of a message had arrived).
     pub fn is_timeout(&self) -> bool {
         matches!(self, IgtlError::Io(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut))

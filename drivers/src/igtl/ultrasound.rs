@@ -241,7 +241,16 @@ pub struct UltrasoundStreamStats {
     pub images_from_other_devices: u64,
     /// Connections made (reconnections included).
     pub connections: u64,
+    /// Well-formed messages received, of any type and device.
+    pub messages_received: u64,
+    /// Connections closed because the peer sent what is not OpenIGTLink (a header of another version, a
+    /// body over the size limit, a message cut short), not because it hung up cleanly.
+    pub connections_cut: u64,
 }
+
+/// Faults of a peer that has not sent one well-formed message after which it is taken to be no
+/// OpenIGTLink sender at all (see [`IgtlUltrasoundSource::unusable_peer`]).
+pub const UNUSABLE_PEER_FAULTS: u64 = 5;
 
 struct PendingImage {
     stream_time_s: f64,
@@ -326,6 +335,26 @@ impl IgtlUltrasoundSource {
             messages_dropped: self.client.dropped_messages(),
             ..self.stats
         }
+    }
+
+    /// Why the peer is no OpenIGTLink sender marus can use, once it has answered
+    /// [`UNUSABLE_PEER_FAULTS`] times with rejected messages or cut connections and never with a
+    /// well-formed message (random bytes, a 4 GiB size claim, wrong CRCs, cut headers). `None` while it
+    /// may still be one.
+    pub fn unusable_peer(&self) -> Option<String> {
+        let s = self.stats;
+        let faults = s.messages_rejected + s.connections_cut;
+        (s.messages_received == 0 && faults >= UNUSABLE_PEER_FAULTS).then(|| {
+            format!(
+                "{} sent no well-formed OpenIGTLink message: {} rejected, {} connection(s) of {} closed for \
+                 what it sent; last: {}",
+                self.config.address,
+                s.messages_rejected,
+                s.connections_cut,
+                s.connections,
+                self.last_problem.as_deref().unwrap_or("-")
+            )
+        })
     }
 
     /// The latest problem (rejected message, unusable image, disconnection), for reports.
@@ -538,6 +567,7 @@ impl UltrasoundSource for IgtlUltrasoundSource {
         for event in self.client.drain() {
             match event {
                 ClientEvent::Message { message, arrival } => {
+                    self.stats.messages_received += 1;
                     self.handle_message(message, arrival, &mut out);
                     self.resolve_pending(false, &mut out);
                 }
@@ -549,6 +579,9 @@ impl UltrasoundSource for IgtlUltrasoundSource {
                 ClientEvent::Disconnected(e) => {
                     // Nothing more of this connection can arrive: decide what is pending.
                     self.resolve_pending(true, &mut out);
+                    if e.is_peer_fault() {
+                        self.stats.connections_cut += 1;
+                    }
                     self.last_problem = Some(format!("disconnected: {e}"));
                 }
             }

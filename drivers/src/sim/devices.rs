@@ -134,6 +134,16 @@ impl UltrasoundSource for SimUltrasound {
     fn poll(&mut self) -> Result<Vec<Stamped<UltrasoundFrame>>, DeviceError> {
         let (snapshots, phantom, geometry, options) = {
             let mut world = lock(&self.world);
+            // A cut connection: what was in flight is lost, and the source says so once (as the
+            // OpenIGTLink client does before it reconnects).
+            if world.ultrasound_cuts_pending > 0 {
+                world.ultrasound_cuts_pending -= 1;
+                world.ultrasound_pending.clear();
+                return Err(DeviceError::Disconnected {
+                    device: self.name().to_string(),
+                    reason: "the stream's connection dropped (scripted `ultrasound_cut`)".into(),
+                });
+            }
             let snapshots: Vec<Snapshot> = world.ultrasound_pending.drain(..).collect();
             (
                 snapshots,

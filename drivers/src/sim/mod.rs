@@ -340,6 +340,11 @@ impl SimHandle {
         self.with_world(|w| w.motion_start_times_s())
     }
 
+    /// When each scripted `[[fault]]` started (`None`: its progress never came), in the scenario's order.
+    pub fn fault_start_times_s(&self) -> Vec<Option<f64>> {
+        self.with_world(|w| w.fault_start_times_s().to_vec())
+    }
+
     /// Whether the object moves at `t_s`.
     pub fn object_moving_at(&self, t_s: f64) -> bool {
         self.with_world(|w| w.object_moving_at(t_s))

@@ -29,7 +29,7 @@ use rand_chacha::ChaCha8Rng;
 
 use marus_pipeline::CameraIntrinsics;
 use marus_pipeline::line::polyline;
-use marus_pipeline::synthetic::{Scene, Table, scene_sees};
+use marus_pipeline::synthetic::{MARKER_DIAMETER_MM, Scene, Table, scene_sees};
 
 use crate::device::{MarkerObservation, RobotState, Stamped};
 
@@ -37,7 +37,7 @@ use super::SimOptions;
 use super::motion::MotionTimeline;
 use super::phantom::{SimPhantom, Vessel};
 use super::robot::{RobotModel, probe_pointing_down};
-use super::scenario::Scenario;
+use super::scenario::{FaultSpec, FaultSpecKind, Scenario};
 use super::ultrasound::BmodeGeometry;
 
 /// Steps per second of the world.
@@ -108,6 +108,10 @@ pub struct SimWorld {
     camera_latest: Option<Snapshot>,
     camera_index: u64,
     marker_rng: ChaCha8Rng,
+    /// When each of the scenario's `[[fault]]`s started (`None`: not yet).
+    fault_started_s: Vec<Option<f64>>,
+    /// Ultrasound connection cuts the source has yet to report (one per `ultrasound_cut` fault).
+    pub(crate) ultrasound_cuts_pending: u32,
 }
 
 /// A standard normal draw (Box-Muller; one value per call keeps the stream simple to reason about).
@@ -136,7 +140,10 @@ impl SimWorld {
         let robot = RobotModel::new(options.robot.clone(), home);
         let timeline = MotionTimeline::new(base_from_object, scenario.object_motions());
         let latest_state = Stamped::new(0.0, robot.state());
+        let fault_started_s = vec![None; scenario.faults.len()];
         let mut world = Self {
+            fault_started_s,
+            ultrasound_cuts_pending: 0,
             base_from_camera: scenario.base_from_camera(),
             intrinsics: scenario.intrinsics(),
             bmode: BmodeGeometry::new(&options.ultrasound, scenario.sweep.image_depth_mm),
@@ -215,10 +222,60 @@ impl SimWorld {
         self.step += 1;
         let now = self.time_s();
         self.timeline.trigger(self.progress, now);
+        self.trigger_faults(now);
         let base_from_object = self.timeline.base_from_object(now);
         let dt = 1.0 / f64::from(STEP_RATE_HZ);
         self.robot.step(dt, &self.phantom, &base_from_object);
         self.acquire();
+    }
+
+    /// Starts every `[[fault]]` whose progress has come.
+    fn trigger_faults(&mut self, now_s: f64) {
+        for (fault, started) in self.scenario.faults.iter().zip(&mut self.fault_started_s) {
+            if started.is_none() && self.progress >= fault.at_progress {
+                *started = Some(now_s);
+                if fault.kind == FaultSpecKind::UltrasoundCut {
+                    self.ultrasound_cuts_pending += 1;
+                }
+            }
+        }
+    }
+
+    /// The `[[fault]]`s of `kind` under way at `t_s`.
+    fn faults_at(&self, kind: FaultSpecKind, t_s: f64) -> impl Iterator<Item = &FaultSpec> {
+        self.scenario
+            .faults
+            .iter()
+            .zip(&self.fault_started_s)
+            .filter(move |(f, started)| {
+                f.kind == kind && started.is_some_and(|s| t_s >= s && t_s < s + f.duration_s)
+            })
+            .map(|(f, _)| f)
+    }
+
+    fn fault_at(&self, kind: FaultSpecKind, t_s: f64) -> bool {
+        self.faults_at(kind, t_s).next().is_some()
+    }
+
+    /// When each `[[fault]]` started (`None`: it did not), in the scenario's order.
+    pub fn fault_start_times_s(&self) -> &[Option<f64>] {
+        &self.fault_started_s
+    }
+
+    /// The robot's state as its sensors report it: the measured force replaced while a `contact_lost`
+    /// or `force_spike` fault lasts (the arm's own force control still feels the real contact).
+    fn measured_state(&self, now_s: f64) -> RobotState {
+        let mut state = self.robot.state();
+        let axial = if self.fault_at(FaultSpecKind::ContactLost, now_s) {
+            Some(0.0)
+        } else {
+            self.faults_at(FaultSpecKind::ForceSpike, now_s)
+                .find_map(|f| f.force_n)
+        };
+        if let Some(force_n) = axial {
+            state.wrench.force_n = nalgebra::Vector3::new(0.0, 0.0, force_n * self.options.robot.wrench_sign);
+        }
+        state
     }
 
     /// Records whatever is due at the current step.
@@ -233,15 +290,19 @@ impl SimWorld {
             base_from_probe: robot.pose,
             base_from_object,
         };
-        let state_gap = self.options.robot.state_gaps.iter().any(|gap| gap.contains(now));
+        let state_gap = self.options.robot.state_gaps.iter().any(|gap| gap.contains(now))
+            || self.fault_at(FaultSpecKind::RobotStateGap, now);
         if due(self.options.robot.state_rate_hz) && !state_gap {
-            self.latest_state = Stamped::new(now, self.robot.state());
+            self.latest_state = Stamped::new(now, self.measured_state(now));
             if step > 0 {
                 self.probe_history.push((now, self.robot.pose));
             }
             self.update_path_progress(&base_from_object);
         }
-        if due(self.options.ultrasound.frame_rate_hz) {
+        let ultrasound_silent = self.fault_at(FaultSpecKind::UltrasoundGap, now)
+            || self.fault_at(FaultSpecKind::UltrasoundCut, now);
+        let camera_silent = self.fault_at(FaultSpecKind::CameraDropout, now);
+        if due(self.options.ultrasound.frame_rate_hz) && !ultrasound_silent {
             self.ultrasound_pending
                 .push_back(snapshot(self.ultrasound_index, &self.robot));
             self.ultrasound_index += 1;
@@ -250,7 +311,7 @@ impl SimWorld {
                 self.ultrasound_dropped += 1;
             }
         }
-        if due(self.options.camera.frame_rate_hz) {
+        if due(self.options.camera.frame_rate_hz) && !camera_silent {
             self.camera_latest = Some(snapshot(self.camera_index, &self.robot));
             self.camera_index += 1;
         }
@@ -258,7 +319,7 @@ impl SimWorld {
             super::MarkerMode::Truth => self.options.markers.rate_hz,
             super::MarkerMode::IrDetection => self.options.markers.ir_rate_hz,
         };
-        if due(marker_rate) {
+        if due(marker_rate) && !camera_silent {
             let tick = snapshot(self.marker_index, &self.robot);
             self.marker_index += 1;
             let entry = match self.options.markers.mode {
@@ -485,7 +546,9 @@ impl SimWorld {
             .map(|(index, m)| {
                 let occluded = self.options.markers.occlusions.iter().any(|o| {
                     o.markers.contains(&index) && snapshot.time_s >= o.from_s && snapshot.time_s < o.to_s
-                });
+                }) || self
+                    .faults_at(FaultSpecKind::MarkerDropout, snapshot.time_s)
+                    .any(|f| f.markers.contains(&index));
                 if occluded {
                     return false;
                 }
@@ -524,6 +587,24 @@ impl SimWorld {
                     position_camera_mm: centre + noise,
                 },
             ));
+        }
+        // A blob that is no marker (a reflection, a sticker): on the skin, where a marker's centre would be.
+        let spurious: Vec<[f64; 2]> = self
+            .faults_at(FaultSpecKind::SpuriousMarker, snapshot.time_s)
+            .filter_map(|f| f.position_xy_mm)
+            .collect();
+        for xy in spurious {
+            let on_skin = self.phantom.top_point(Point2::new(xy[0], xy[1]));
+            let centre = camera_from_object * (on_skin + nalgebra::Vector3::z() * (0.5 * MARKER_DIAMETER_MM));
+            if let Some(pixel) = self.intrinsics.project(&centre) {
+                seen.push((
+                    pixel,
+                    MarkerObservation {
+                        id: report_ids.then_some(u32::MAX),
+                        position_camera_mm: centre,
+                    },
+                ));
+            }
         }
         seen.sort_by(|a, b| a.0.y.total_cmp(&b.0.y).then(a.0.x.total_cmp(&b.0.x)));
         seen.into_iter().map(|(_, o)| o).collect()

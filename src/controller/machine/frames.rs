@@ -6,11 +6,20 @@ use marus_engine::{SegmentId, TrackedFrame};
 use marus_pipeline::registration::Decision;
 use nalgebra::Isometry3;
 
-use super::{Command, PendingFrame, Phase, SweepController};
+use super::{ApproachStage, Command, HaltCause, PendingFrame, Phase, SweepController};
 
 impl SweepController {
-    pub(super) fn on_ultrasound(&mut self, frame: Stamped<UltrasoundFrame>) {
+    pub(super) fn on_ultrasound(
+        &mut self,
+        frame: Stamped<UltrasoundFrame>,
+        now_s: f64,
+        out: &mut Vec<Command>,
+    ) {
         self.log.frames_received += 1;
+        self.last_frame_s = Some(now_s);
+        if self.phase == Phase::Halted(HaltCause::UltrasoundSilent) {
+            self.resume_after_silence(now_s, out);
+        }
         self.probe_from_image = Some(frame.value.probe_from_image);
         let imaging = self.phase == Phase::Sweep;
         self.pending.push_back(PendingFrame {
@@ -18,6 +27,39 @@ impl SweepController {
             imaging,
             segment: self.segment,
         });
+    }
+
+    /// Frames are back after a silence: re-approach the path before the last imaged place (where the
+    /// halt put the breakpoint), in the same segment (the object did not move: the monitor would have
+    /// said so, and then its re-registration resumes instead).
+    fn resume_after_silence(&mut self, now_s: f64, out: &mut Vec<Command>) {
+        let monitor_quiet = self
+            .monitor
+            .as_ref()
+            .is_none_or(|m| matches!(m.state(), marus_pipeline::monitor::MonitorState::Tracking));
+        if !monitor_quiet {
+            return;
+        }
+        let Some(path) = &self.path else { return };
+        let breakpoint = self
+            .log
+            .motions
+            .last()
+            .map_or(self.s_measured_mm, |m| m.breakpoint_mm);
+        let s_resume = (breakpoint - self.config.resume_overlap_mm).max(path.start_mm());
+        self.log.timeline.push((
+            now_s,
+            format!("ultrasound frames again: resuming at {s_resume:.1} mm"),
+        ));
+        self.s_measured_mm = s_resume;
+        self.s_command_mm = s_resume;
+        self.progress_history.clear();
+        self.lift_target = None;
+        self.phase = Phase::Approach {
+            s_mm: s_resume,
+            stage: ApproachStage::Lift,
+        };
+        self.drive(now_s, out);
     }
 
     pub(super) fn release_frames(&mut self, now_s: f64, out: &mut Vec<Command>) {

@@ -10,7 +10,14 @@
 //!                                                             | registration rejected, not still, safety
 //!                                                             v
 //!                                                          Aborted
+//!
+//!  any phase --Interrupt (SIGINT/SIGTERM)--> Stopping (stop, retract) --> Aborted, interrupted
 //! ```
+//!
+//! Halts: an object motion or markers out of view (the monitor), a stale robot state, and a silent
+//! ultrasound stream (no B-mode frame for `ultrasound_timeout_s` while imaging: a stalled stream or a
+//! dropped connection the source is re-making); each resumes at its breakpoint when the cause is gone,
+//! and ends the sweep after its own budget (`blind_abort_s`, `robot_stale_abort_s`, `ultrasound_abort_s`).
 //!
 //! Frames: each B-mode frame is placed with the robot pose at its own acquisition time
 //! (`base_from_image = base_from_probe(t) * probe_from_image`) and held back for
@@ -27,7 +34,7 @@
 //!
 //! Safety: every command passes the safety envelope (force cap, velocity cap, workspace box) before it
 //! leaves the controller; the drivers check again on their side. A robot state over the force cap, or
-//! (once the controller moves the robot) with the probe outside the workspace box, ends the sweep.
+//! with the probe outside the workspace box after it has been inside, ends the sweep.
 
 use std::collections::VecDeque;
 
@@ -61,6 +68,10 @@ pub const FORCE_SIGN_SAMPLES: u32 = 3;
 /// How far the probe must have moved along its axis since the descent started before the sign of the
 /// axial force is judged, mm (contact cannot build up before the probe moves into the tissue).
 pub const FORCE_SIGN_MIN_ADVANCE_MM: f64 = 0.5;
+
+/// How long an interrupted sweep may take to retract the probe before it ends anyway (the robot is
+/// stopped from the first moment; the retract only lifts the probe off the patient), s.
+pub const INTERRUPT_RETRACT_S: f64 = 10.0;
 
 /// What the controller reacts to.
 #[derive(Debug, Clone)]
@@ -96,6 +107,12 @@ pub enum Event {
     TimeLimit {
         /// The limit, s.
         limit_s: f64,
+    },
+    /// The operator asked the run to stop (SIGINT, SIGTERM): the robot stops at once and the probe is
+    /// retracted before the sweep ends as interrupted.
+    Interrupt {
+        /// What asked, in words (`SIGINT`), for the report.
+        by: String,
     },
 }
 
@@ -173,6 +190,10 @@ pub enum FaultResponse {
     /// A late robot state: the sweep halts while the state is stale and resumes when it is fresh again
     /// (aborting only after [`ControllerConfig::robot_stale_abort_s`]), as for a silent robot.
     HaltWhileStale,
+    /// The source's connection dropped and it reconnects by itself: while no B-mode frame arrives the
+    /// sweep halts (the frame watchdog, [`ControllerConfig::ultrasound_timeout_s`]) and resumes when
+    /// frames come again, aborting only after [`ControllerConfig::ultrasound_abort_s`].
+    HaltWhileSilent,
     /// The message was dropped and the sweep went on; the controller's own timeouts (camera, markers,
     /// frames) still watch the device.
     Skipped,
@@ -185,6 +206,7 @@ impl FaultResponse {
     pub fn name(self) -> &'static str {
         match self {
             Self::HaltWhileStale => "halt_while_stale",
+            Self::HaltWhileSilent => "halt_while_silent",
             Self::Skipped => "skipped",
             Self::Aborted => "aborted",
         }
@@ -248,6 +270,9 @@ pub enum Phase {
     Halted(HaltCause),
     /// The end of the path was reached; retracting.
     Finishing,
+    /// Interrupted by the operator: the robot was stopped and the probe is retracted along its axis;
+    /// then the sweep ends (as aborted, with [`SweepLog::interrupted_by`] set).
+    Stopping,
     /// Finished, probe retracted.
     Done,
     /// Ended early; the reason is in [`SweepLog::abort_reason`].
@@ -274,6 +299,8 @@ pub enum HaltCause {
     MarkersLost,
     /// The robot state is stale.
     StaleRobot,
+    /// No B-mode frame arrives while imaging (the stream stalled or its connection dropped).
+    UltrasoundSilent,
 }
 
 /// One object motion and how the controller handled it.
@@ -337,6 +364,8 @@ pub struct SweepLog {
     pub executed: Vec<ExecutedSample>,
     /// Why the sweep was aborted.
     pub abort_reason: Option<String>,
+    /// Who interrupted the sweep (`SIGINT`), when the operator did.
+    pub interrupted_by: Option<String>,
     /// Segments used (the last segment id + 1).
     pub segments: u32,
     /// Notable events (phase changes, monitor verdicts) with their times, for the report and debugging.
@@ -380,6 +409,20 @@ struct PendingFrame {
     segment: SegmentId,
 }
 
+/// What a halt did to let the camera see the markers the arm hides.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum ViewClearing {
+    /// Nothing yet.
+    Untouched,
+    /// The probe was lifted along its axis; `reached_s` once it got there.
+    Lifted {
+        /// When the lift was reached.
+        reached_s: Option<f64>,
+    },
+    /// The lift did not uncover them: the probe was sent to its start pose.
+    Parked,
+}
+
 /// The motion-aware sweep controller.
 #[derive(Debug)]
 pub struct SweepController {
@@ -408,9 +451,21 @@ pub struct SweepController {
     force_sign_confirmed: bool,
     /// Where the current lift/retract move goes (fixed when it starts).
     lift_target: Option<Isometry3<f64>>,
-    /// The probe was lifted while halted so the camera sees the markers again.
-    view_lifted: bool,
+    /// How far the controller went, in this halt, to clear the camera's view of the markers.
+    view_clearing: ViewClearing,
+    /// The probe's pose in the first robot state: where the arm stood while the camera saw every marker
+    /// for the reference.
+    start_pose: Option<Isometry3<f64>>,
     stop_requested_s: Option<f64>,
+    /// The probe was measured inside the workspace box since the robot was first commanded (from then on,
+    /// outside it ends the sweep).
+    probe_was_inside: bool,
+    /// When the newest B-mode frame arrived (system clock), and when the sweep last entered imaging: the
+    /// frame watchdog's start.
+    last_frame_s: Option<f64>,
+    imaging_since_s: Option<f64>,
+    /// When the operator's interrupt came (the retract has [`INTERRUPT_RETRACT_S`] from then).
+    interrupted_s: Option<f64>,
     poses: PoseHistory,
     forces: VecDeque<(f64, f64)>,
     latest_state: Option<Stamped<RobotState>>,
@@ -452,8 +507,13 @@ impl SweepController {
             reversed_force_samples: 0,
             force_sign_confirmed: false,
             lift_target: None,
-            view_lifted: false,
+            view_clearing: ViewClearing::Untouched,
+            start_pose: None,
             stop_requested_s: None,
+            interrupted_s: None,
+            last_frame_s: None,
+            imaging_since_s: None,
+            probe_was_inside: false,
             poses: PoseHistory::new(10.0),
             forces: VecDeque::new(),
             latest_state: None,
@@ -524,7 +584,9 @@ impl SweepController {
                 Phase::Halted(HaltCause::Motion) => "halted: object moved",
                 Phase::Halted(HaltCause::MarkersLost) => "halted: markers lost",
                 Phase::Halted(HaltCause::StaleRobot) => "halted: robot silent",
+                Phase::Halted(HaltCause::UltrasoundSilent) => "halted: ultrasound silent",
                 Phase::Finishing => "retract",
+                Phase::Stopping => "interrupted: retract",
                 Phase::Done => "done",
                 Phase::Aborted => "aborted",
             },
@@ -544,11 +606,14 @@ impl SweepController {
             Event::Robot(state) => self.on_robot(state, now_s, &mut out),
             Event::Markers(markers) => self.on_markers(&markers, &mut out),
             Event::Camera(frame) => self.on_camera(*frame, now_s, &mut out),
-            Event::Ultrasound(frame) => self.on_ultrasound(*frame),
+            Event::Ultrasound(frame) => self.on_ultrasound(*frame, now_s, &mut out),
             Event::DeviceFault { role, kind, message } => {
                 let response = match (role, kind) {
                     (DeviceRole::Robot, FaultKind::Late) => FaultResponse::HaltWhileStale,
                     (_, FaultKind::Late | FaultKind::Malformed) => FaultResponse::Skipped,
+                    // The OpenIGTLink client reconnects by itself; while no frame comes the sweep is
+                    // halted by the frame watchdog, and ends after `ultrasound_abort_s`.
+                    (DeviceRole::Ultrasound, FaultKind::Disconnected) => FaultResponse::HaltWhileSilent,
                     _ => FaultResponse::Aborted,
                 };
                 self.on_device_fault(role, kind, &message, response, now_s, &mut out);
@@ -568,6 +633,7 @@ impl SweepController {
                 now_s,
                 &mut out,
             ),
+            Event::Interrupt { by } => self.interrupt(by, now_s, &mut out),
         }
         self.release_frames(now_s, &mut out);
         if self.phase != phase_before {

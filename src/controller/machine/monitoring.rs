@@ -7,9 +7,12 @@ use nalgebra::{Isometry3, Point3};
 
 use super::{
     ApproachStage, Command, DeviceRole, FaultKind, FaultRecord, FaultResponse, HaltCause, MotionRecord,
-    Phase, SweepController,
+    Phase, SweepController, ViewClearing,
 };
 use crate::controller::path::SweepPath;
+
+/// Markers a re-registration needs in view.
+pub const REREGISTRATION_MARKERS: usize = 4;
 
 /// The motion monitor of a sweep: watching `marker_ids` (the line's ends among them), re-registering on at
 /// least four markers, and predicting each re-registration's error along the remaining sweep path (camera
@@ -20,7 +23,7 @@ pub fn sweep_monitor(
     path_camera_mm: Option<Vec<Point3<f64>>>,
 ) -> Monitor {
     let mut params = MonitorParams::new(marker_ids, end_marker_ids);
-    params.registration.min_markers = 4;
+    params.registration.min_markers = REREGISTRATION_MARKERS;
     let mut monitor = Monitor::new(params);
     if let Some(path) = path_camera_mm {
         monitor.set_path(path);
@@ -97,6 +100,10 @@ impl SweepController {
         if let Some(note) = note {
             self.log.timeline.push((now_s, note));
         }
+        // Interrupted: the sweep ends whatever the markers say.
+        if self.phase == Phase::Stopping {
+            return;
+        }
         match event {
             MonitorEvent::Nothing | MonitorEvent::MarkersRecovered { .. } => {}
             MonitorEvent::ReferenceSet { .. } => {
@@ -152,24 +159,39 @@ impl SweepController {
                 }
             }
             MonitorEvent::Aborted(reason) => {
+                let in_view = self.monitor.as_ref().map_or(0, |m| m.markers_in_view(now_s));
+                let markers = self.log.marker_ids.len();
                 let reason = match reason {
-                    AbortReason::RegistrationRejected => "re-registration rejected",
-                    AbortReason::NotStill => "the object did not come to rest",
-                    AbortReason::RegistrationFailed => "re-registration impossible (degenerate markers)",
+                    AbortReason::RegistrationRejected => "re-registration rejected".to_string(),
+                    // Too few markers for a re-registration is why no still window came, not motion.
+                    AbortReason::NotStill if in_view < REREGISTRATION_MARKERS => format!(
+                        "too few markers in view to re-register ({in_view} of {markers} seen, \
+                         {REREGISTRATION_MARKERS} needed), even with the arm moved out of the way"
+                    ),
+                    AbortReason::NotStill => "the object did not come to rest".to_string(),
+                    AbortReason::RegistrationFailed => {
+                        "re-registration impossible (degenerate markers)".to_string()
+                    }
                 };
-                self.abort(reason.to_string(), now_s, out);
+                self.abort(reason, now_s, out);
             }
         }
     }
 
     pub(super) fn halt(&mut self, cause: HaltCause, onset_s: f64, detected_s: f64, out: &mut Vec<Command>) {
-        if matches!(self.phase, Phase::Done | Phase::Aborted | Phase::Halted(_)) {
+        if matches!(
+            self.phase,
+            Phase::Done | Phase::Aborted | Phase::Halted(_) | Phase::Stopping
+        ) {
             return;
         }
         out.push(Command::StopRobot);
         self.lift_target = None;
         self.stop_requested_s = Some(detected_s);
-        self.withheld_from_s = Some(self.withheld_from_s.map_or(onset_s, |w| w.min(onset_s)));
+        // Frames from a motion's onset may show the object moving; a silent stream has none to withhold.
+        if cause != HaltCause::UltrasoundSilent {
+            self.withheld_from_s = Some(self.withheld_from_s.map_or(onset_s, |w| w.min(onset_s)));
+        }
         let breakpoint_mm = self.progress_at(onset_s);
         let remaining_path_base_mm = self.path.as_ref().map_or_else(Vec::new, |path| {
             let mut points = Vec::new();
@@ -232,12 +254,12 @@ impl SweepController {
         self.s_command_mm = s_resume;
         self.progress_history.clear();
         // Already lifted for the camera's view: go straight to the breakpoint.
-        let stage = if self.view_lifted {
-            ApproachStage::Transit
-        } else {
+        let stage = if self.view_clearing == ViewClearing::Untouched {
             ApproachStage::Lift
+        } else {
+            ApproachStage::Transit
         };
-        self.view_lifted = false;
+        self.view_clearing = ViewClearing::Untouched;
         self.lift_target = None;
         self.phase = Phase::Approach {
             s_mm: s_resume,

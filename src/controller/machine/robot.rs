@@ -6,12 +6,22 @@ use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 
 use super::{
     ApproachStage, Command, ExecutedSample, FORCE_SIGN_MIN_ADVANCE_MM, FORCE_SIGN_SAMPLES, HaltCause, Phase,
-    SweepController,
+    SweepController, ViewClearing,
 };
 use crate::controller::path::SweepPath;
 
 impl SweepController {
     pub(super) fn on_tick(&mut self, now_s: f64, out: &mut Vec<Command>) {
+        if self.phase == Phase::Stopping {
+            if self
+                .interrupted_s
+                .is_some_and(|t| now_s - t > super::INTERRUPT_RETRACT_S)
+            {
+                let why = format!("not done within {:.0} s", super::INTERRUPT_RETRACT_S);
+                self.end_interrupted(Some(&why), now_s, out);
+            }
+            return;
+        }
         // Halted for whatever cause (a motion that carried the markers out of view included): markers
         // out of sight for too long end the sweep instead of waiting for ever.
         if matches!(self.phase, Phase::Halted(_))
@@ -22,6 +32,7 @@ impl SweepController {
             self.abort(reason, now_s, out);
             return;
         }
+        self.watch_frames(now_s, out);
         if let Some(last) = self.last_marker_s
             && now_s - last > self.config.camera_timeout_s
             && let Some(monitor) = self.monitor.as_mut()
@@ -55,6 +66,7 @@ impl SweepController {
     }
 
     pub(super) fn on_robot(&mut self, state: Stamped<RobotState>, now_s: f64, out: &mut Vec<Command>) {
+        self.start_pose.get_or_insert(state.value.base_from_probe);
         self.poses.push(state.time_s, state.value.base_from_probe);
         self.forces
             .push_back((state.time_s, state.value.wrench.force_n.z));
@@ -72,12 +84,18 @@ impl SweepController {
             }
             Ok(()) => {}
         }
-        // The envelope's age and force checks do not look at where the probe is. Before the first
-        // command (planning) the arm may be parked anywhere; from then on the probe outside the box means
-        // it is somewhere no command sent it (pushed, a wrong tool frame), and driving it back along the
-        // path would move it near the patient from a pose nobody checked.
-        if !matches!(self.phase, Phase::Planning | Phase::Done | Phase::Aborted)
-            && !self.config.safety.workspace().contains(&position)
+        // The envelope's age and force checks do not look at where the probe is. The arm may start
+        // anywhere (parked high above the box, say) and the first moves bring it in; once it has been in
+        // the box, the probe outside it means it is somewhere no command sent it (pushed, a wrong tool
+        // frame), and driving it back along the path would move it near the patient from a pose nobody
+        // checked.
+        let inside = self.config.safety.workspace().contains(&position);
+        if inside && self.phase != Phase::Planning {
+            self.probe_was_inside = true;
+        }
+        if self.probe_was_inside
+            && !inside
+            && !matches!(self.phase, Phase::Planning | Phase::Done | Phase::Aborted)
         {
             self.abort(
                 format!(
@@ -180,6 +198,7 @@ impl SweepController {
                     let since = *self.contact_since_s.get_or_insert(state.time_s);
                     if state.time_s - since >= self.config.contact_settle_s {
                         self.phase = Phase::Sweep;
+                        self.imaging_since_s = Some(now_s);
                         self.withheld_from_s = None;
                         self.s_command_mm = s_mm;
                         self.s_measured_mm = s_mm;
@@ -207,15 +226,89 @@ impl SweepController {
                     Some(self.free_move(target))
                 }
             }
+            Phase::Stopping => {
+                let target = *self.lift_target.get_or_insert_with(|| lifted(&here));
+                if reached(&target) {
+                    self.lift_target = None;
+                    self.end_interrupted(None, now_s, out);
+                    None
+                } else {
+                    Some(self.free_move(target))
+                }
+            }
             Phase::Halted(_) => self.view_lift(&here, &lifted, now_s),
             Phase::Planning | Phase::Done | Phase::Aborted => None,
         };
         if let Some(command) = command {
             match self.config.safety.check_command(&command) {
                 Ok(()) => out.push(Command::Robot(command)),
+                // The robot is already stopped: an interrupted sweep ends where it stands.
+                Err(violation) if self.phase == Phase::Stopping => {
+                    self.end_interrupted(
+                        Some(&format!("the retract would leave the envelope: {violation}")),
+                        now_s,
+                        out,
+                    );
+                }
                 Err(violation) => self.abort(format!("safety: {violation}"), now_s, out),
             }
         }
+    }
+
+    /// The frame watchdog: imaging with no B-mode frame for `ultrasound_timeout_s` halts the sweep (the
+    /// breakpoint is where the last frame was taken), and a halt for that lasting `ultrasound_abort_s`
+    /// ends it.
+    fn watch_frames(&mut self, now_s: f64, out: &mut Vec<Command>) {
+        let quiet_since = match (self.last_frame_s, self.imaging_since_s) {
+            (Some(a), Some(b)) => a.max(b),
+            (a, b) => a.or(b).unwrap_or(now_s),
+        };
+        let silent_s = now_s - quiet_since;
+        if self.phase == Phase::Sweep && silent_s > self.config.ultrasound_timeout_s {
+            self.log
+                .timeline
+                .push((now_s, format!("no ultrasound frame for {silent_s:.2} s")));
+            let onset = self.pending.back().map_or(quiet_since, |p| p.frame.time_s);
+            self.halt(HaltCause::UltrasoundSilent, onset, now_s, out);
+        } else if self.phase == Phase::Halted(HaltCause::UltrasoundSilent)
+            && silent_s > self.config.ultrasound_timeout_s + self.config.ultrasound_abort_s
+        {
+            self.abort(format!("no ultrasound frame for {silent_s:.1} s"), now_s, out);
+        }
+    }
+
+    /// The operator's stop: the robot stops now and the probe is retracted along its axis, as at the end
+    /// of the path, before the sweep ends; with nothing to retract (still planning, no robot state) it
+    /// ends at once. Frames received from now on are recorded, not compounded (not sweeping).
+    pub(super) fn interrupt(&mut self, by: String, now_s: f64, out: &mut Vec<Command>) {
+        if matches!(self.phase, Phase::Done | Phase::Aborted | Phase::Stopping) {
+            return;
+        }
+        self.log.timeline.push((now_s, format!("interrupted by {by}")));
+        self.log.interrupted_by = Some(by);
+        out.push(Command::StopRobot);
+        if self.phase == Phase::Planning || self.latest_state.is_none() {
+            self.end_interrupted(None, now_s, out);
+            return;
+        }
+        self.lift_target = None;
+        self.interrupted_s = Some(now_s);
+        self.phase = Phase::Stopping;
+        self.drive(now_s, out);
+    }
+
+    /// Ends an interrupted sweep; `unfinished` says why the probe was not retracted, if it was not.
+    pub(super) fn end_interrupted(&mut self, unfinished: Option<&str>, now_s: f64, out: &mut Vec<Command>) {
+        let by = self
+            .log
+            .interrupted_by
+            .clone()
+            .unwrap_or_else(|| "the operator".to_string());
+        let reason = match unfinished {
+            None => format!("interrupted by {by}"),
+            Some(why) => format!("interrupted by {by}; the probe was not retracted: {why}"),
+        };
+        self.abort(reason, now_s, out);
     }
 
     /// The sign of the contact force, found during the descent instead of assumed: while the probe moves
@@ -328,9 +421,21 @@ impl SweepController {
         let waiting = matches!(monitor.state(), MonitorState::WaitingForStill { .. });
         let in_view = monitor.markers_in_view(now_s);
         if let Some(target) = self.lift_target {
+            if (target.translation.vector - here.translation.vector).norm()
+                <= self.config.position_tolerance_mm
+            {
+                self.lift_target = None;
+                if let ViewClearing::Lifted { reached_s } = &mut self.view_clearing {
+                    reached_s.get_or_insert(now_s);
+                }
+                return None;
+            }
             return Some(self.free_move(target));
         }
-        if self.view_lifted || !waiting || !(3..4).contains(&in_view) {
+        if self.view_clearing != ViewClearing::Untouched {
+            return self.view_park(here, in_view, now_s);
+        }
+        if !waiting || !(3..4).contains(&in_view) {
             return None;
         }
         let halted_long_enough = self
@@ -342,7 +447,7 @@ impl SweepController {
         if !halted_long_enough {
             return None;
         }
-        self.view_lifted = true;
+        self.view_clearing = ViewClearing::Lifted { reached_s: None };
         let target = lifted(here);
         self.lift_target = Some(target);
         self.log.timeline.push((
@@ -350,6 +455,47 @@ impl SweepController {
             format!("lifting the probe: only {in_view} markers in view"),
         ));
         Some(self.free_move(target))
+    }
+
+    /// The lift did not uncover the markers (the arm itself hides them, say after a large motion carried
+    /// them under it): after a second, send the probe to where it stood at the start, from where the
+    /// camera saw every marker for the reference. Only when that is higher than here (the move leaves
+    /// the patient) and inside the workspace; the resume then approaches the path from there as at the
+    /// start.
+    fn view_park(&mut self, here: &Isometry3<f64>, in_view: usize, now_s: f64) -> Option<RobotCommand> {
+        let ViewClearing::Lifted {
+            reached_s: Some(lifted_at),
+        } = self.view_clearing
+        else {
+            return None;
+        };
+        let start = self.start_pose?;
+        let waiting = self.monitor.as_ref().is_some_and(|m| {
+            matches!(
+                m.state(),
+                MonitorState::WaitingForStill { .. } | MonitorState::Lost { .. }
+            )
+        });
+        let clear = start.translation.z > here.translation.z
+            && self
+                .config
+                .safety
+                .workspace()
+                .contains(&Point3::from(start.translation.vector));
+        if !waiting
+            || in_view >= super::monitoring::REREGISTRATION_MARKERS
+            || now_s - lifted_at < 1.0
+            || !clear
+        {
+            return None;
+        }
+        self.view_clearing = ViewClearing::Parked;
+        self.lift_target = Some(start);
+        self.log.timeline.push((
+            now_s,
+            format!("moving the probe to its start pose: still only {in_view} markers in view"),
+        ));
+        Some(self.free_move(start))
     }
 
     pub(super) fn free_move(&self, target: Isometry3<f64>) -> RobotCommand {

@@ -10,6 +10,7 @@ use marus_engine::compound::{BackendChoice, Method};
 use super::devices::device_error;
 use super::{SystemConfig, SystemConfigError};
 use crate::controller::SweepController;
+use crate::interrupt::StopRequest;
 use crate::runner::{Devices, RunOptions};
 use crate::session::common::{SessionError, SessionOutcome, SessionRun, run_session};
 use crate::session::twin::{TwinOptions, run_twin_sweep};
@@ -23,6 +24,8 @@ pub struct RunOverrides {
     pub method: Option<Method>,
     /// Compounding backend.
     pub backend: Option<BackendChoice>,
+    /// The operator's stop (signals), not a `[run]` setting: it comes with the command line's run.
+    pub stop: StopRequest,
 }
 
 impl RunOverrides {
@@ -53,7 +56,7 @@ pub fn run_system(
     config.validate(config_path)?;
     let dir = config_path.parent().unwrap_or_else(|| Path::new("."));
     if config.all_sim() == Some(true) {
-        return run_sim(&config, dir, out_dir, progress);
+        return run_sim(&config, dir, &overrides.stop, out_dir, progress);
     }
     std::fs::create_dir_all(out_dir).map_err(|e| SessionError::Output {
         path: out_dir.to_path_buf(),
@@ -100,6 +103,7 @@ pub fn run_system(
         calibration_rms_mm: None,
         clock: devices.clock.clone(),
         save_replay_inputs: true,
+        stop: overrides.stop.clone(),
     };
     let mut role_devices = Devices {
         robot: devices.robot.as_mut(),
@@ -120,6 +124,7 @@ pub fn run_system(
 fn run_sim(
     config: &SystemConfig,
     dir: &Path,
+    stop: &StopRequest,
     out_dir: &Path,
     progress: &mut dyn FnMut(&SweepController, f64),
 ) -> Result<SessionOutcome, SessionError> {
@@ -127,7 +132,8 @@ fn run_sim(
         Some(file) => Scenario::from_file(&dir.join(file)).map_err(|e| SessionError::Sim(e.into()))?,
         None => Scenario::builtin_demo(),
     };
-    let options = TwinOptions::with_run(config.run_options());
+    let mut options = TwinOptions::with_run(config.run_options());
+    options.stop = stop.clone();
     let sweep = run_twin_sweep(scenario, &options, out_dir, progress)?;
     Ok(SessionOutcome {
         report: sweep.report,

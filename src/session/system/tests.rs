@@ -86,6 +86,7 @@ fn a_written_replay_config_reads_back_exactly() {
         calibration_rms_mm: None,
         clock,
         save_replay_inputs: true,
+        stop: crate::interrupt::StopRequest::new(),
     };
     let text = SystemConfig::replay_of(".", &session).to_toml_string();
     let config = parse(&text).expect("the written replay.toml parses");

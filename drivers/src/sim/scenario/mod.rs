@@ -27,7 +27,10 @@
 //! top surface (line and markers) out of the robot's workspace (checked at the start and at the end of
 //! every motion).
 
+mod faults;
 mod validate;
+
+pub use faults::{FaultSpec, FaultSpecKind, MAX_FAULT_DURATION_S};
 
 use std::path::Path;
 
@@ -114,6 +117,9 @@ pub struct Scenario {
     pub motions: Vec<MotionSpec>,
     /// `[noise]`.
     pub noise: NoiseSpec,
+    /// `[[fault]]`: scripted device faults (see [`FaultSpec`]).
+    #[serde(rename = "fault", skip_serializing_if = "Vec::is_empty")]
+    pub faults: Vec<FaultSpec>,
     /// `[controller]`: the sweep controller's settings for this scenario, the keys of `SYSTEM.toml`'s
     /// `[controller]` (the sweep's speed and force are `[sweep]`'s). The twin session owns their type and
     /// checks them (`marus::session::twin`); the world model keeps the table as written, so it does not

@@ -25,6 +25,7 @@ impl Scenario {
         self.validate_sweep()?;
         self.validate_noise()?;
         self.validate_motions(workspace)?;
+        self.validate_faults()?;
         Ok(())
     }
 

@@ -71,10 +71,7 @@ fn malformed_or_late_source_messages_are_skipped() {
 #[test]
 fn a_lost_source_or_a_refused_command_stops_the_robot_and_says_which() {
     for (event, role) in [
-        (
-            fault(DeviceRole::Ultrasound, FaultKind::Disconnected),
-            "ultrasound",
-        ),
+        (fault(DeviceRole::Camera, FaultKind::Disconnected), "camera"),
         (fault(DeviceRole::Robot, FaultKind::Refused), "robot"),
         (fault(DeviceRole::Robot, FaultKind::DeviceStop), "robot"),
         (fault(DeviceRole::Markers, FaultKind::Io), "markers"),
@@ -103,4 +100,14 @@ fn the_time_limit_aborts_naming_it() {
     assert!(stops(&commands));
     let reason = c.log().abort_reason.clone().unwrap_or_default();
     assert!(reason.contains("900 s"), "{reason}");
+}
+
+#[test]
+fn a_dropped_ultrasound_connection_is_left_to_the_frame_watchdog_instead_of_aborting() {
+    let mut c = controller();
+    let commands = c.step(fault(DeviceRole::Ultrasound, FaultKind::Disconnected), 4.0);
+    assert!(!stops(&commands), "no stop for the connection itself");
+    assert_ne!(*c.phase(), Phase::Aborted);
+    assert_eq!(c.log().faults[0].response, FaultResponse::HaltWhileSilent);
+    assert!(c.log().abort_reason.is_none());
 }

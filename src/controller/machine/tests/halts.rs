@@ -473,3 +473,74 @@ fn an_object_that_does_not_come_to_rest_within_the_settle_timeout_aborts() {
         "one halt, not a new one per swing"
     );
 }
+
+#[test]
+fn a_silent_ultrasound_stream_halts_the_sweep_and_its_return_re_approaches_in_the_same_segment() {
+    let config = ControllerConfig::default();
+    let mut rig = mid_sweep(config.clone(), 2.0);
+    rig.ultrasound_online = false;
+    let silent_from = *rig.frames.last().expect("frames while sweeping");
+    let halted_s = rig
+        .run_until(silent_from + 2.0, |r| {
+            *r.phase() == Phase::Halted(HaltCause::UltrasoundSilent)
+        })
+        .expect("halted within 2 s");
+    let waited = halted_s - silent_from;
+    assert!(
+        (config.ultrasound_timeout_s..config.ultrasound_timeout_s + 0.06).contains(&waited),
+        "halted {waited:.2} s after the last frame"
+    );
+    assert_halted_still(&rig, halted_s, halted_s + 1.0);
+    rig.run_for(1.0);
+    assert_eq!(*rig.phase(), Phase::Halted(HaltCause::UltrasoundSilent));
+    let breakpoint = rig
+        .controller
+        .log()
+        .motions
+        .last()
+        .expect("a halt record")
+        .breakpoint_mm;
+    rig.ultrasound_online = true;
+    let back_s = rig.now_s();
+    let resumed_s = rig
+        .run_until(back_s + 1.0, |r| matches!(r.phase(), Phase::Approach { .. }))
+        .expect("re-approaching within 1 s of the frames' return");
+    assert!(resumed_s - back_s < 0.1, "{:.2} s", resumed_s - back_s);
+    let Phase::Approach { s_mm, stage } = rig.phase().clone() else {
+        unreachable!()
+    };
+    assert_eq!(stage, ApproachStage::Lift);
+    assert!(
+        (s_mm - (breakpoint - config.resume_overlap_mm).max(0.0)).abs() < 1e-9,
+        "{s_mm} vs {breakpoint}"
+    );
+    assert!(
+        rig.emitted
+            .iter()
+            .all(|e| !matches!(e.command, Command::SetSegmentCorrection { .. })),
+        "no new segment: the object did not move"
+    );
+}
+
+#[test]
+fn an_ultrasound_stream_silent_for_the_abort_time_ends_the_sweep() {
+    let config = ControllerConfig::default();
+    let mut rig = mid_sweep(config.clone(), 2.0);
+    rig.ultrasound_online = false;
+    let silent_from = *rig.frames.last().expect("frames while sweeping");
+    let budget = config.ultrasound_timeout_s + config.ultrasound_abort_s;
+    let aborted_s = rig
+        .run_until(silent_from + budget + 1.0, |r| *r.phase() == Phase::Aborted)
+        .expect("aborted");
+    let waited = aborted_s - silent_from;
+    assert!(
+        (budget..budget + 0.06).contains(&waited),
+        "aborted {waited:.2} s after the last frame"
+    );
+    assert!(
+        rig.abort_reason().starts_with("no ultrasound frame for 10.5 s"),
+        "{}",
+        rig.abort_reason()
+    );
+    assert!(stops(rig.since(aborted_s - 1e-9)));
+}

@@ -1,7 +1,7 @@
 //! The sweep controller on a simulated clock: every phase transition and every halt cause as a scripted
 //! event sequence. Planning uses one real RGB-D frame of the digital twin (default scenario); marker sets
 //! (30 Hz, with ids), robot states (100 Hz, from a kinematic arm that goes where it is told) and B-mode
-//! frames (25 Hz) are made up by the script (see [`script`]). Every `Command::Robot` of every test is
+//! frames (25 Hz, from the sweep's start on unless a test says otherwise) are made up by the script (see [`script`]). Every `Command::Robot` of every test is
 //! checked as it leaves the controller: its target inside `SafetyLimits::workspace()`, its force setpoint
 //! and speed within the caps. Defaults of `ControllerConfig` and `SafetyLimits` throughout.
 //!
@@ -9,7 +9,8 @@
 //! |--------------------------|--------------------------------------------|------------------------------------------------------------------------|--------------------------------------------------------------------------------------------------------------|
 //! | faults                   | (any) -> (same)                            | robot `Late`, repeated; again 2 s later                                | no `StopRobot`; one fault record counting 50 repeats, a second record 2 s later                              |
 //! | faults                   | (any) -> (same)                            | source `Malformed` / `Late`                                            | no `StopRobot`; recorded as skipped                                                                          |
-//! | faults                   | (any) -> Aborted                           | source `Disconnected`, robot `Refused` / `DeviceStop`, `CommandFailed` | `StopRobot`; the reason names the role                                                                       |
+//! | faults                   | (any) -> Aborted                           | camera `Disconnected`, robot `Refused` / `DeviceStop`, `CommandFailed` | `StopRobot`; the reason names the role                                                                       |
+//! | faults                   | (any) -> (same)                            | ultrasound `Disconnected` (its client reconnects by itself)            | no `StopRobot`; recorded as `HaltWhileSilent`: the frame watchdog halts while no frame comes                 |
 //! | faults                   | (any) -> Aborted                           | `TimeLimit`                                                            | `StopRobot`; the reason names the limit                                                                      |
 //! | phases: reference        | Planning -> Approach(Transit)              | camera frame (plans), then 0.8 s of still marker sets (reference)      | nothing on the plan alone; then one free move (no force) 30 mm above the path's start at 40 mm/s, 0.8-1.1 s  |
 //! | phases: retries          | Planning -> Planning; Planning -> Aborted  | a frame without the line, `planning_attempts` - 1 times / that many    | nothing, a later good frame plans; then `StopRobot`, "planning failed 5 times"                               |
@@ -25,6 +26,8 @@
 //! | halts: stale, abort      | `Halted(StaleRobot)` -> Aborted              | no robot state for 0.1 s + `robot_stale_abort_s` (2 s)                 | `StopRobot`, "no robot state for 2.0 s", 2.10-2.12 s after the last state                                    |
 //! | halts: rejected          | Halted(Motion) -> Aborted                  | two markers slip 12 mm apart during a motion (not rigid)               | `StopRobot`, "re-registration rejected: ..."; decision `Abort`; no `SetSegmentCorrection`                    |
 //! | halts: not still         | Halted(Motion) -> Aborted                  | 20 mm back and forth every second for 40 s                             | `StopRobot`, "the object did not come to rest", 30.00-30.05 s after the halt; one halt; no motion command    |
+//! | halts: ultrasound silent | Sweep -> `Halted(UltrasoundSilent)` -> Approach(Lift) | no B-mode frame for `ultrasound_timeout_s` (0.5 s); frames again | `StopRobot` 0.50-0.56 s after the last frame; nothing while halted; within 0.1 s of the frames' return a lift at breakpoint - 3 mm, no new segment |
+//! | halts: ultrasound abort  | `Halted(UltrasoundSilent)` -> Aborted        | no frame for `ultrasound_timeout_s` + `ultrasound_abort_s` (10.5 s)    | `StopRobot`, "no ultrasound frame for 10.5 s", 10.50-10.56 s after the last frame                               |
 //! | safety: force            | Sweep -> Aborted                           | a state with 16 N (cap 15 N)                                           | `StopRobot` on that state, "safety: force 16.0 N over the 15.0 N cap"; no command after                      |
 //! | safety: workspace state  | Sweep -> Aborted                           | a state 10 mm outside the box's +y face                                | `StopRobot` on that state, "safety: probe at (..) mm is outside the workspace box"; no command after         |
 //! | safety: workspace target | Planning -> Aborted                        | the reference set, the approach target 30 mm above a box top 10 mm over the path | no `Robot` command at all; `StopRobot`, "safety: target (..) mm is outside the workspace box"      |
@@ -32,10 +35,14 @@
 //! | frames: holdback         | (Approach, Sweep)                          | B-mode frames at 25 Hz                                                 | every frame `Record`ed; before the sweep not compounded (`NotSweeping`); in the sweep `Compound`ed 1.00-1.01 s after acquisition, placed with the pose at its time (< 1e-6) |
 //! | frames: motion           | Sweep -> Halted(Motion)                    | a motion during the sweep                                              | frames from the onset to the detection `Record`ed, not compounded (`ObjectMoving`); those before compounded   |
 //! | frames: contact lost     | Sweep -> Sweep (no transition)             | measured force 0 N for 0.5 s                                           | no halt or abort: force commands (5 N) go on; its 12-13 frames `Record`ed, not compounded (`NoContact`); compounding resumes with contact |
+//! | interrupt: mid-sweep     | Sweep -> Stopping -> Aborted (interrupted) | `Interrupt` (SIGINT); an object motion during the retract              | `StopRobot` first, in the same step; only free moves 30 mm up the probe axis from where it stood, done in 0.7-0.9 s; no halt for the motion; later frames recorded, not compounded; "interrupted by SIGINT" |
+//! | interrupt: planning      | Planning -> Aborted (interrupted)          | `Interrupt` (SIGTERM) before a plan                                    | `StopRobot`; no `Robot` command; "interrupted by SIGTERM"                                                   |
+//! | interrupt: no retract    | Sweep -> Stopping -> Aborted (interrupted) | `Interrupt`, then no robot state                                       | ends `INTERRUPT_RETRACT_S` (10 s) after the interrupt (within 0.02 s), "the probe was not retracted: not done within 10 s"; a second `Interrupt` emits nothing |
 
 mod faults;
 mod frames;
 mod halts;
+mod interrupt;
 mod phases;
 mod safety;
 mod script;

@@ -275,11 +275,13 @@ impl Rig {
         rig
     }
 
-    /// Planned and run until the sweep has started.
+    /// Planned and run until the sweep has started; B-mode frames come from then on (the controller
+    /// halts a sweep they stop coming to).
     pub fn sweeping(config: ControllerConfig) -> Self {
         let mut rig = Self::planned(config);
         rig.run_until(30.0, |r| *r.phase() == Phase::Sweep)
             .expect("the sweep starts within 30 s");
+        rig.ultrasound_online = true;
         rig
     }
 
