@@ -3,7 +3,7 @@
 
     scripts/check-doc-paths.py
 
-Checks every `backticked` path in README.md, ARCHITECTURE.md and BENCHMARKS.md that starts with one
+Checks every `backticked` path in README.md, ARCHITECTURE.md, BENCHMARKS.md and FUZZING.md that starts with one
 of the repository's top-level folders (engine/, drivers/, pipeline/, src/, ...): a map of where things
 live is only useful while its paths are real. Output names (`camera/`, `report.json`) and paths outside
 the repository are not checked.
@@ -14,7 +14,7 @@ import re
 import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-DOCS = ["README.md", "ARCHITECTURE.md", "BENCHMARKS.md"]
+DOCS = ["README.md", "ARCHITECTURE.md", "BENCHMARKS.md", "FUZZING.md"]
 TOP = {p.name for p in ROOT.iterdir() if p.is_dir() and not p.name.startswith(".") and p.name != "target"} | {".ci"}
 PATH = re.compile(r"`([A-Za-z0-9_.\-]+/[A-Za-z0-9_.\-/]*)`")
 

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Runs every check of marus: formatting, clippy, the whole workspace's tests (GPU tests on lavapipe when no
-# GPU is present), the optional features, and the Python binding's pytest suite.
+# GPU is present), the optional features, the Python binding's pytest suite, and 20 s of fuzzing per
+# fuzz target (scripts/fuzz.sh).
 # Installs what is missing first (scripts/setup.sh). Set MARUS_REQUIRE_GPU=1 to make a missing GPU adapter
 # a failure instead of a skip (CI does).
 set -euo pipefail
@@ -33,6 +34,10 @@ unset RUSTC_WORKSPACE_WRAPPER CLIPPY_ARGS
 
 step "Python binding: maturin wheel + pytest (reuses the CLI the tests above built)"
 MARUS_CLI="${CARGO_TARGET_DIR:-target}/debug/marus" scripts/python-tests.sh
+
+# After the test build: the fuzz targets reuse its dependencies and compile only marus's crates again.
+step "fuzz every target for 20 s (scripts/fuzz.sh; FUZZING.md)"
+scripts/fuzz.sh 20
 
 echo
 echo "all checks passed"

@@ -1,11 +1,13 @@
 //! marus: motion-aware robotic 3D ultrasound. This crate holds the sweep controller ([`controller`], a pure
 //! state machine), the loop that runs it on devices with the live volume and the recording
-//! ([`runner`]), the sweep report ([`report`]), complete sweeps on concrete devices ([`session`]) and the
-//! paper's experiments on the digital twin ([`experiment`]); the `marus` binary (`src/main.rs`) is its
-//! command-line interface.
+//! ([`runner`]), the sweep report ([`report`]), complete sweeps on concrete devices ([`session`]), the
+//! paper's experiments on the digital twin ([`experiment`]) and the checked JSON inputs of `plan`,
+//! `register` and `calibrate` ([`inputs`]); the `marus` binary (`src/main.rs`) is its command-line
+//! interface.
 
 pub mod controller;
 pub mod experiment;
+pub mod inputs;
 pub mod report;
 pub mod runner;
 pub mod session;

@@ -300,3 +300,25 @@ fn the_builtin_demo_is_valid_and_round_trips() {
     let text = demo.to_toml_string();
     assert_eq!(Scenario::from_toml_str(&text).unwrap(), demo);
 }
+
+/// Found by the `scenario` fuzz target: a dotted key under a dotted header nested `[controller]` past the
+/// TOML parser's recursion limit; the scenario was accepted, but its `to_toml_string` could not be read
+/// back. Such a table is refused, naming the key; a scenario with settings in `[controller]` round trips.
+#[test]
+fn a_controller_table_nested_too_deep_is_refused_and_a_flat_one_round_trips() {
+    let header = vec!["k"; 30].join(".");
+    let key = vec!["k"; 60].join(".");
+    let message = error_of(&format!("[controller.{header}]\n{key} = [0]\n"));
+    assert!(
+        message.contains("`controller`") && message.contains("levels deep"),
+        "{message}"
+    );
+    assert!(error_of("[controller.a.b.c.d]\ne = 1\n").contains("levels deep"));
+
+    let text = "[controller]\nlead_mm = 3.0\nholdback_s = 0.5\n";
+    let scenario = Scenario::from_toml_str(text).unwrap();
+    assert_eq!(
+        Scenario::from_toml_str(&scenario.to_toml_string()).unwrap(),
+        scenario
+    );
+}

@@ -194,7 +194,12 @@ impl CameraIntrinsics {
             path: path.to_path_buf(),
             source,
         })?;
-        let intrinsics: Self = serde_json::from_str(&text).map_err(|source| CameraError::Json {
+        Self::from_json_str(&text, path)
+    }
+
+    /// Parses and validates the text of a CAMERA.json file (`path` names it in errors).
+    pub fn from_json_str(text: &str, path: &Path) -> Result<Self, CameraError> {
+        let intrinsics: Self = serde_json::from_str(text).map_err(|source| CameraError::Json {
             path: path.to_path_buf(),
             source,
         })?;

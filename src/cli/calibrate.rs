@@ -17,10 +17,8 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, bail};
-use marus_pipeline::calibration::{
-    CalibrationFile, PairsFile, RobustParams, calibrate_hand_eye, row_major, to_points,
-};
-use nalgebra::Point3;
+use marus::inputs::{PointPairs, parse_pairs_json, robust_params};
+use marus_pipeline::calibration::{CalibrationFile, calibrate_hand_eye, row_major};
 
 /// `marus calibrate --pairs PAIRS.json --output CALIB.json`
 #[derive(clap::Args, Debug)]
@@ -73,32 +71,14 @@ struct Output {
     base_from_aruco: Option<[f64; 16]>,
 }
 
-/// Camera-frame and base-frame positions of the same points.
-type Pairs = (Vec<Point3<f64>>, Vec<Point3<f64>>);
-
-fn read_pairs(path: &std::path::Path) -> anyhow::Result<Pairs> {
+fn read_pairs(path: &std::path::Path) -> anyhow::Result<PointPairs> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read the pairs file {}", path.display()))?;
-    let file: PairsFile = serde_json::from_str(&text)
-        .with_context(|| format!("{} is not a valid PAIRS.json", path.display()))?;
-    if file.camera_mm.len() != file.base_mm.len() {
-        bail!(
-            "{}: \"camera_mm\" has {} points but \"base_mm\" has {}; the points must be paired one to one",
-            path.display(),
-            file.camera_mm.len(),
-            file.base_mm.len()
-        );
-    }
-    Ok((to_points(&file.camera_mm), to_points(&file.base_mm)))
+    Ok(parse_pairs_json(&text, &path.display().to_string())?)
 }
 
 pub fn run(args: &CalibrateArgs) -> anyhow::Result<()> {
-    if !(args.outlier_floor_mm.is_finite() && args.outlier_floor_mm >= 0.0) {
-        bail!(
-            "--outlier-floor-mm must be a length >= 0, got {}",
-            args.outlier_floor_mm
-        );
-    }
+    let params = robust_params(args.outlier_floor_mm)?;
     #[cfg(feature = "opencv")]
     let (camera, base, source, base_from_aruco) = if args.chessboard.is_empty() {
         let Some(path) = &args.pairs else {
@@ -130,10 +110,6 @@ pub fn run(args: &CalibrateArgs) -> anyhow::Result<()> {
         )
     };
 
-    let params = RobustParams {
-        floor_mm: args.outlier_floor_mm,
-        ..RobustParams::default()
-    };
     let calibration = calibrate_hand_eye(&camera, &base, &params).with_context(|| source.clone())?;
     let output = Output {
         calibration: CalibrationFile::from_calibration(&calibration),
@@ -158,30 +134,15 @@ mod chessboard {
     //! `--chessboard`: paired points from chessboard images and the touched corners.
     use super::CalibrateArgs;
     use anyhow::{Context, bail};
+    use marus::inputs::{BoardBase, PointPairs};
     use marus_pipeline::CameraIntrinsics;
     use marus_pipeline::calibration::detect::{
         ChessboardPattern, chessboard_pose, detect_chessboard, load_gray,
     };
     use nalgebra::Point3;
 
-    #[derive(serde::Deserialize)]
-    #[serde(deny_unknown_fields)]
-    struct BoardBase {
-        columns: u32,
-        rows: u32,
-        square_mm: f64,
-        views: Vec<View>,
-    }
-
-    #[derive(serde::Deserialize)]
-    #[serde(deny_unknown_fields)]
-    struct View {
-        corners: Vec<usize>,
-        base_mm: Vec<[f64; 3]>,
-    }
-
     /// Camera-frame and base-frame positions of every touched corner, and the intrinsics.
-    pub fn pairs(args: &CalibrateArgs) -> anyhow::Result<(super::Pairs, CameraIntrinsics)> {
+    pub fn pairs(args: &CalibrateArgs) -> anyhow::Result<(PointPairs, CameraIntrinsics)> {
         let Some(intrinsics_path) = &args.intrinsics else {
             bail!("--chessboard needs --intrinsics CAMERA.json")
         };
@@ -192,32 +153,15 @@ mod chessboard {
             .with_context(|| format!("reading the intrinsics {}", intrinsics_path.display()))?;
         let text = std::fs::read_to_string(board_path)
             .with_context(|| format!("cannot read the board file {}", board_path.display()))?;
-        let board: BoardBase = serde_json::from_str(&text)
-            .with_context(|| format!("{} is not a valid BOARD.json", board_path.display()))?;
-        if board.views.len() != args.chessboard.len() {
-            bail!(
-                "{}: {} views for {} chessboard images; one view per image, in the same order",
-                board_path.display(),
-                board.views.len(),
-                args.chessboard.len()
-            );
-        }
+        let board =
+            BoardBase::from_json_str(&text, &board_path.display().to_string(), args.chessboard.len())?;
         let pattern = ChessboardPattern {
             columns: board.columns,
             rows: board.rows,
             square_mm: board.square_mm,
         };
-        let corners_board = pattern.corners_board_mm();
         let (mut camera, mut base) = (Vec::new(), Vec::new());
-        for (k, (image_path, view)) in args.chessboard.iter().zip(&board.views).enumerate() {
-            if view.corners.len() != view.base_mm.len() {
-                bail!(
-                    "{}: view {k} lists {} corners but {} base positions",
-                    board_path.display(),
-                    view.corners.len(),
-                    view.base_mm.len()
-                );
-            }
+        for (image_path, view) in args.chessboard.iter().zip(&board.views) {
             let image = load_gray(image_path)?;
             if image.dimensions() != (intrinsics.width, intrinsics.height) {
                 bail!(
@@ -233,15 +177,13 @@ mod chessboard {
                 detect_chessboard(&image, &pattern).with_context(|| format!("{}", image_path.display()))?;
             let camera_from_board = chessboard_pose(&corners, &pattern, &intrinsics)
                 .with_context(|| format!("{}", image_path.display()))?;
-            for (&index, b) in view.corners.iter().zip(&view.base_mm) {
-                let Some(corner) = corners_board.get(index) else {
-                    bail!(
-                        "{}: view {k}: corner {index} does not exist on a {} x {} board",
-                        board_path.display(),
-                        board.columns,
-                        board.rows
-                    );
-                };
+            // BoardBase::from_json_str has checked every index against the board.
+            for (corner, b) in view
+                .corners
+                .iter()
+                .filter_map(|&i| board.corner_board_mm(i))
+                .zip(&view.base_mm)
+            {
                 camera.push(camera_from_board * corner);
                 base.push(Point3::new(b[0], b[1], b[2]));
             }

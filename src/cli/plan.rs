@@ -17,13 +17,13 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, bail};
-use marus_pipeline::CameraIntrinsics;
+use anyhow::Context;
+use marus::inputs::{parse_camera_json, planning_params};
 use marus_pipeline::images::RgbdFrame;
 use marus_pipeline::line::Seed;
 use marus_pipeline::markers::RejectedBlob;
 use marus_pipeline::overlay::draw_overlay;
-use marus_pipeline::planning::{PlanningParams, plan_sweep};
+use marus_pipeline::planning::plan_sweep;
 use marus_pipeline::vision::{DetectedPath, StageTimings, VisionError, VisionParams, extract_sweep_path};
 use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
@@ -53,9 +53,6 @@ pub struct PlanArgs {
     #[arg(long)]
     pub overlay: Option<PathBuf>,
 }
-
-/// Largest pose step accepted, mm (a sweep step beyond this is a typo).
-const MAX_STEP_MM: f64 = 100.0;
 
 /// One probe pose of PLAN.json.
 #[derive(Debug, Serialize)]
@@ -136,14 +133,10 @@ fn explain(error: VisionError, args: &PlanArgs) -> anyhow::Error {
 }
 
 pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
-    let camera = CameraIntrinsics::from_json_file(&args.intrinsics)?;
-    let mut planning = PlanningParams::default();
-    if let Some(step) = args.step {
-        if !step.is_finite() || step <= 0.0 || step > MAX_STEP_MM {
-            bail!("--step must be a positive number of millimetres up to {MAX_STEP_MM}, got {step}");
-        }
-        planning.step_mm = step;
-    }
+    let text = std::fs::read_to_string(&args.intrinsics)
+        .with_context(|| format!("cannot read camera intrinsics {}", args.intrinsics.display()))?;
+    let camera = parse_camera_json(&text, &args.intrinsics)?;
+    let planning = planning_params(args.step)?;
     let frame = RgbdFrame::load(&args.rgb, &args.depth, &args.ir, (camera.width, camera.height))?;
     let params = VisionParams::default();
     let path: DetectedPath = extract_sweep_path(&frame, &camera, &params).map_err(|e| explain(e, args))?;

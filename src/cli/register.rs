@@ -12,11 +12,9 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, bail};
-use marus_pipeline::calibration::to_points;
-use marus_pipeline::registration::{
-    MarkerNoise, MarkersFile, RegistrationFile, RegistrationMethod, RegistrationParams, register_markers,
-};
+use anyhow::Context;
+use marus::inputs::RegisterInput;
+use marus_pipeline::registration::{RegistrationFile, RegistrationMethod, register_markers};
 
 /// `marus register --input MARKERS.json --output RESULT.json`
 #[derive(clap::Args, Debug)]
@@ -32,51 +30,16 @@ pub struct RegisterArgs {
     pub method: Option<String>,
 }
 
-/// Frames averaged per position: more than this is not a plausible still window.
-const MAX_FRAMES_AVERAGED: usize = 100_000;
-
 pub fn run(args: &RegisterArgs) -> anyhow::Result<()> {
     let text = std::fs::read_to_string(&args.input)
         .with_context(|| format!("cannot read the marker file {}", args.input.display()))?;
-    let file: MarkersFile = serde_json::from_str(&text)
-        .with_context(|| format!("{} is not a valid MARKERS.json", args.input.display()))?;
     let input = args.input.display();
-    let method = match args.method.as_deref() {
-        Some("paper") => RegistrationMethod::Paper,
-        Some(_) => RegistrationMethod::Robust,
-        None => file.method.unwrap_or_default(),
-    };
-    let mut params = RegistrationParams {
-        method,
-        ..RegistrationParams::default()
-    };
-    if let Some([across, along]) = file.marker_sd_mm {
-        if !(across.is_finite() && along.is_finite() && across > 0.0 && along > 0.0) {
-            bail!("{input}: \"marker_sd_mm\" must be two positive numbers (mm), got [{across}, {along}]");
-        }
-        params.noise_before = MarkerNoise {
-            across_sd_mm: across,
-            along_sd_mm: along,
-            frames_averaged: 1,
-        };
-    }
-    if let Some(frames) = file.frames_averaged
-        && !(1..=MAX_FRAMES_AVERAGED).contains(&frames)
-    {
-        bail!("{input}: \"frames_averaged\" must be between 1 and {MAX_FRAMES_AVERAGED}, got {frames}");
-    }
-    params.noise_before.frames_averaged = file.frames_averaged.unwrap_or(1);
-    params.noise_after = params.noise_before;
-    if file.before_mm.len() != file.after_mm.len() {
-        bail!(
-            "{input}: \"before_mm\" has {} markers but \"after_mm\" has {}; the same markers in the same order are needed",
-            file.before_mm.len(),
-            file.after_mm.len()
-        );
-    }
-    let before = to_points(&file.before_mm);
-    let after = to_points(&file.after_mm);
-    let path = file.path_mm.as_deref().map(to_points);
+    let RegisterInput {
+        before_mm: before,
+        after_mm: after,
+        path_mm: path,
+        params,
+    } = RegisterInput::from_json_str(&text, &input.to_string(), args.method.as_deref())?;
     let registration =
         register_markers(&before, &after, path.as_deref(), &params).with_context(|| format!("{input}"))?;
     let over_path = path.as_ref().is_some_and(|p| !p.is_empty());

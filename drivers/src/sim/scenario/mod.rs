@@ -440,6 +440,9 @@ pub const MAX_IMAGE_DEPTH_MM: f64 = 250.0;
 /// At most this many vessels, vessel points, line points, markers and motions (a cap on user data).
 pub const MAX_LIST_LEN: usize = 4096;
 
+/// `[controller]` may nest tables and arrays at most this deep (its settings are one or two levels).
+pub const MAX_CONTROLLER_DEPTH: usize = 4;
+
 impl Scenario {
     /// Parses and validates a scenario from TOML text (against [`default_workspace`]).
     pub fn from_toml_str(text: &str) -> Result<Self, ScenarioError> {

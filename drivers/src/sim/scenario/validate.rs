@@ -1,6 +1,7 @@
 //! [`Scenario::validate`]: an impossible scene is refused with the key and the problem (negative or
 //! non-finite numbers, a line or markers off the top surface, vessels outside the block, a camera that does
-//! not see the line and markers, motions that carry the top surface out of the robot's workspace).
+//! not see the line and markers, motions that carry the top surface out of the robot's workspace, a
+//! `[controller]` table nested deeper than its settings go).
 
 use std::fmt::Write as _;
 
@@ -8,7 +9,10 @@ use marus_pipeline::CameraIntrinsics;
 use marus_pipeline::synthetic::{MARKER_DIAMETER_MM, Phantom};
 use nalgebra::{Isometry3, Point2, Point3, Vector3};
 
-use super::{MAX_IMAGE_DEPTH_MM, MAX_LIST_LEN, SIM_MAX_FORCE_N, SIM_MAX_SPEED_MM_S, Scenario, ScenarioError};
+use super::{
+    MAX_CONTROLLER_DEPTH, MAX_IMAGE_DEPTH_MM, MAX_LIST_LEN, SIM_MAX_FORCE_N, SIM_MAX_SPEED_MM_S, Scenario,
+    ScenarioError,
+};
 use crate::device::WorkspaceBox;
 
 impl Scenario {
@@ -25,6 +29,7 @@ impl Scenario {
         self.validate_sweep()?;
         self.validate_noise()?;
         self.validate_motions(workspace)?;
+        controller_depth(&self.controller)?;
         Ok(())
     }
 
@@ -403,6 +408,32 @@ fn finite_all(field: &str, values: &[f64]) -> Result<(), ScenarioError> {
             format!("must be finite numbers, element {k} is {}", values[k]),
         )),
     }
+}
+
+/// `[controller]` is kept as written (the twin session checks its keys), but its nesting is capped here:
+/// SYSTEM.toml's `[controller]` settings are one or two levels deep, and a table nested past the TOML
+/// parser's recursion limit (reachable with dotted keys under a dotted header) would be accepted but
+/// could not be read back once written (`to_toml_string`). Iterative, so no input deepens the stack.
+fn controller_depth(controller: &toml::Table) -> Result<(), ScenarioError> {
+    let mut pending: Vec<(&toml::Value, usize)> = controller.values().map(|v| (v, 1)).collect();
+    while let Some((value, depth)) = pending.pop() {
+        let children: Vec<&toml::Value> = match value {
+            toml::Value::Table(table) => table.values().collect(),
+            toml::Value::Array(array) => array.iter().collect(),
+            _ => continue,
+        };
+        if depth >= MAX_CONTROLLER_DEPTH {
+            return Err(ScenarioError::invalid(
+                "controller",
+                format!(
+                    "nests tables or arrays more than {MAX_CONTROLLER_DEPTH} levels deep; its keys are \
+                     SYSTEM.toml's [controller] settings"
+                ),
+            ));
+        }
+        pending.extend(children.into_iter().map(|v| (v, depth + 1)));
+    }
+    Ok(())
 }
 
 fn capped(field: &str, len: usize) -> Result<(), ScenarioError> {
