@@ -226,9 +226,10 @@ fn a_second_sigint_quits_at_once_after_the_stop() {
     );
 }
 
-/// The recorded frames' content as a comparable tuple.
+/// Whether two recorded frames are the same, bit for bit (the twin is deterministic, so a frame of a
+/// killed run and the same frame of a whole run must not differ at all).
 fn same_frame(a: &RecordedFrame, b: &RecordedFrame) -> bool {
-    a.time_s == b.time_s
+    a.time_s.to_bits() == b.time_s.to_bits()
         && a.segment == b.segment
         && a.compounded == b.compounded
         && a.reference_from_image == b.reference_from_image
@@ -252,8 +253,10 @@ fn a_sweep_killed_at_any_point_is_recovered_with_every_flushed_frame() {
     let compounded_total = reference.frames.iter().filter(|f| f.compounded).count();
     assert!(compounded_total > 50, "{compounded_total}");
 
-    let mut options = RunOptions::default();
-    options.backend = BackendChoice::Cpu;
+    let options = RunOptions {
+        backend: BackendChoice::Cpu,
+        ..RunOptions::default()
+    };
     for fraction in [0.1, 0.5, 0.9] {
         let out = dir.path().join(format!("killed-{fraction}"));
         let mut child = spawn_sweep(&scenario, &out);

@@ -157,7 +157,11 @@ fn seven_device_faults_in_one_sweep_each_halt_or_pass_as_designed_and_the_sweep_
         "camera: halted {:.0} ms in",
         (halted - starts[3]) * 1e3
     );
-    let lost = report.motions.iter().find(|m| m.detected_s == halted).unwrap();
+    let lost = report
+        .motions
+        .iter()
+        .find(|m| (m.detected_s - halted).abs() < 1e-9)
+        .unwrap();
     assert_eq!(lost.decision, Some("resume"));
 
     // Ultrasound gap and cut: halted within 600 ms, resumed before the last imaged place.
