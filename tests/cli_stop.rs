@@ -208,6 +208,18 @@ fn a_second_sigint_quits_at_once_after_the_stop() {
     let mut child = spawn_sweep(&scenario, &out);
     wait_for_compounded(&mut child, &out, 10);
     signal(&child, "INT");
+    // Two signals sent back to back can reach the process as one (a pending signal is not queued
+    // twice): the second goes out once the first has been acted on, the robot's stop logged.
+    let started = Instant::now();
+    while !read_robot_log(&out.join("robot.jsonl"))
+        .is_ok_and(|log| log.iter().any(|e| matches!(e, RobotLogEntry::Stop { .. })))
+    {
+        assert!(
+            started.elapsed() < PROCESS_LIMIT,
+            "no stop after the first SIGINT"
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    }
     signal(&child, "INT");
     let status = wait(&mut child);
     let output = child.wait_with_output().unwrap();

@@ -8,7 +8,7 @@ use anyhow::Context as _;
 use marus::runner::RunOptions;
 use marus::session::recovery::recover_sweep;
 
-use super::sweep::{CommonArgs, overrides};
+use super::sweep::volume_overrides;
 
 /// `marus recover SWEEP_DIR [--spacing MM] [--method M] [--backend B]`
 #[derive(clap::Args, Debug)]
@@ -28,13 +28,7 @@ pub struct RecoverArgs {
 
 pub fn run(args: &RecoverArgs) -> anyhow::Result<()> {
     let mut options = RunOptions::default();
-    let flags = CommonArgs {
-        spacing: args.spacing,
-        method: args.method.clone(),
-        backend: args.backend.clone(),
-        quiet: true,
-    };
-    overrides(&flags)?.apply(&mut options);
+    volume_overrides(args.spacing, args.method.as_deref(), args.backend.as_deref())?.apply(&mut options);
     let recovered = recover_sweep(&args.sweep_dir, &options)
         .with_context(|| format!("recovering {}", args.sweep_dir.display()))?;
     println!(

@@ -78,27 +78,37 @@ pub fn run_demo(args: &DemoArgs) -> anyhow::Result<()> {
 }
 
 /// The command line's spacing, method and backend, checked (`None` where not given).
-pub(crate) fn overrides(common: &CommonArgs) -> anyhow::Result<RunOverrides> {
-    let method = common
-        .method
-        .as_deref()
+fn overrides(common: &CommonArgs) -> anyhow::Result<RunOverrides> {
+    volume_overrides(
+        common.spacing,
+        common.method.as_deref(),
+        common.backend.as_deref(),
+    )
+}
+
+/// The `--spacing`, `--method` and `--backend` flags, checked (`None` where not given); shared with
+/// `marus recover`.
+pub(crate) fn volume_overrides(
+    spacing: Option<f64>,
+    method: Option<&str>,
+    backend: Option<&str>,
+) -> anyhow::Result<RunOverrides> {
+    let method = method
         .map(|m| Method::parse(m).with_context(|| format!("unknown --method '{m}': use pnn, linear or vnn")))
         .transpose()?;
-    let backend = common
-        .backend
-        .as_deref()
+    let backend = backend
         .map(|b| {
             BackendChoice::parse(b).with_context(|| format!("unknown --backend '{b}': use auto, gpu or cpu"))
         })
         .transpose()?;
-    if let Some(spacing) = common.spacing {
+    if let Some(spacing) = spacing {
         anyhow::ensure!(
             spacing.is_finite() && spacing >= 0.1,
             "--spacing must be at least 0.1 mm, got {spacing}"
         );
     }
     Ok(RunOverrides {
-        spacing_mm: common.spacing,
+        spacing_mm: spacing,
         method,
         backend,
         stop: StopRequest::new(),

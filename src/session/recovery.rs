@@ -15,7 +15,7 @@
 use std::path::{Path, PathBuf};
 
 use marus_drivers::recording::{Recording, RecordingError, partial_dir_for, recover};
-use marus_engine::compound::{CompoundError, GeometrySpec, compound};
+use marus_engine::compound::CompoundError;
 use marus_engine::io::{VolumeWriteOptions, write_volume};
 use marus_engine::{TrackedFrame, Volume};
 use nalgebra::{Isometry3, Matrix3, Matrix4, Translation3, UnitQuaternion};
@@ -110,8 +110,16 @@ pub fn recover_sweep(dir: &Path, options: &RunOptions) -> Result<RecoveredSweep,
         })?;
         Ok(path)
     };
-    let volume = compensated_volume(&placed, options)?
-        .map(|v| write("volume.mha", &v))
+    // Already in the object frame: compounded as they are, on the same automatic extent.
+    let object_frames: Vec<TrackedFrame> = placed
+        .iter()
+        .map(|p| TrackedFrame {
+            reference_from_image: p.reference_from_image,
+            ..p.segment_local.clone()
+        })
+        .collect();
+    let volume = uncompensated_volume(&object_frames, &Isometry3::identity(), options)?
+        .map(|(v, _)| write("volume.mha", &v))
         .transpose()?;
     let volume_uncompensated = match first_segment_correction(&placed) {
         Some(object_from_base) => {
@@ -162,33 +170,6 @@ fn compounded_frames(recording: &Recording) -> Vec<PlacedFrame> {
             })
         })
         .collect()
-}
-
-/// The compensated volume: every compounded frame where the run placed it, in the object frame.
-fn compensated_volume(frames: &[PlacedFrame], options: &RunOptions) -> Result<Option<Volume>, CompoundError> {
-    if frames.is_empty() {
-        return Ok(None);
-    }
-    let object_frames: Vec<TrackedFrame> = frames
-        .iter()
-        .map(|p| TrackedFrame {
-            reference_from_image: p.reference_from_image,
-            segment: 0,
-            ..p.segment_local.clone()
-        })
-        .collect();
-    let spec = GeometrySpec::Auto {
-        spacing_mm: [options.spacing_mm; 3],
-        recompute_spacing_z: false,
-    };
-    let compounded = compound(
-        &object_frames,
-        &spec,
-        &options.compound_config(),
-        &options.compounder_options(),
-        |_, _| {},
-    )?;
-    Ok(Some(compounded.volume))
 }
 
 /// The first segment's correction, `object_from_base`, read off its first compounded frame:
