@@ -11,11 +11,20 @@
 //!   50 fps probe), PNN MEAN; peak memory is printed;
 //! - `live/cpu/{accumulation}/twin_150x200`: the controller's live compounding of the digital twin's
 //!   150 x 200 frames (0.25 mm pixels) into a planned 320 x 60 x 70 mm box at 0.5 mm, in `add_frame`
-//!   batches as the runner does.
+//!   batches as the runner does;
+//! - `serve/cpu/nn_mean/spine_21x10/{clients}`: `marus live`'s compounding of the 21 `SpinePhantom` frames
+//!   ten times over (PLUS's NN MEAN config, automatic extent, the final exact-extent pass included) while
+//!   serving the slice (at most 30 a second) and the volume every 0.5 s to 3D Slicer viewers: none
+//!   connected, or 16 at once (`tests/support/untrusted_viewers.rs`: 4 reading everything, 4 never
+//!   reading, 4 sending garbage and reconnecting, 4 hanging up in the middle of an answer and
+//!   reconnecting). The viewers run on the same 2 cores.
 //!
 //! Run with `cargo bench --bench compound` (a filter such as `-- 'compound/cpu'` selects rows).
 
 #![allow(missing_docs, clippy::unwrap_used)]
+
+#[path = "../tests/support/untrusted_viewers.rs"]
+mod untrusted_viewers;
 
 use std::time::Duration;
 
@@ -308,5 +317,65 @@ fn bench_live(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_plus_cases, bench_long, bench_live);
+/// Passes over the 21 frames in one `serve/...` iteration: about 2 s, so that the volume is served at the
+/// command's 0.5 s interval several times in each.
+const PASSES: usize = 10;
+
+fn bench_serve(c: &mut Criterion) {
+    use marus::live::LiveCompounding;
+    use marus_drivers::igtl::{SlicerOptions, SlicerServer};
+    use marus_engine::compound::{GrowingVolume, ReconstructionOverrides, plus_reconstruction};
+
+    let frames = spine_frames();
+    let plus = read_plus_config(&marus_testdata::plus_file(marus_testdata::NN_MEAN_CONFIG)).unwrap();
+    let (config, spec) =
+        plus_reconstruction(plus.reconstruction.as_ref(), &ReconstructionOverrides::default()).unwrap();
+    let mut group = c.benchmark_group("serve/cpu/nn_mean/spine_21x10");
+    group
+        .sample_size(10)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(30));
+    group.throughput(Throughput::Elements((frames.len() * PASSES) as u64));
+    let mut slicer = Some(SlicerServer::bind("127.0.0.1:0", SlicerOptions::default()).unwrap());
+    let address = slicer.as_ref().unwrap().local_addr();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for clients in ["no_clients", "16_untrusted_clients"] {
+        let viewers = (clients != "no_clients").then(|| untrusted_viewers::start(address, &stop));
+        group.bench_function(clients, |b| {
+            b.iter(|| {
+                let options = CompounderOptions {
+                    backend: BackendChoice::Cpu,
+                    ..CompounderOptions::default()
+                };
+                let volume = GrowingVolume::new(config.clone(), options, spec.clone());
+                let mut live = LiveCompounding::new(volume, slicer.take());
+                for (i, f) in frames.iter().cycle().take(frames.len() * PASSES).enumerate() {
+                    live.add(f.clone()).unwrap();
+                    live.serve(i as f64).unwrap();
+                }
+                let (result, server) = live.finish(frames.len() as f64).unwrap();
+                slicer = server;
+                result
+            });
+        });
+        if let Some(s) = slicer.as_ref() {
+            eprintln!(
+                "{clients}: {} refused connections, {} published messages replaced before they were sent, \
+                 {} bytes held for clients now, peak memory {:.0} MiB",
+                s.server().refused_clients(),
+                s.server().superseded_messages(),
+                s.server().queued_bytes(),
+                peak_memory_mib().unwrap_or(f64::NAN)
+            );
+        }
+        stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        for v in viewers.into_iter().flatten() {
+            v.join().unwrap();
+        }
+        stop.store(false, std::sync::atomic::Ordering::SeqCst);
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench_plus_cases, bench_long, bench_live, bench_serve);
 criterion_main!(benches);

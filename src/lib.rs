@@ -9,6 +9,7 @@ pub mod controller;
 pub mod experiment;
 pub mod inputs;
 pub mod interrupt;
+pub mod live;
 pub mod report;
 pub mod runner;
 pub mod session;

@@ -188,6 +188,42 @@ fn live_image_reference_stream_matches_marus_compound() {
     );
 }
 
+/// `marus live --serve` with 16 untrusted viewers connected throughout (`support::untrusted_viewers`:
+/// readers, viewers that never read, garbage senders, viewers hanging up mid-answer): every frame is
+/// received and the volume is byte for byte the offline compounding of the received frames, as without
+/// viewers; the readers were sent volumes.
+#[test]
+fn live_serving_sixteen_untrusted_viewers_writes_the_same_volume() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use support::untrusted_viewers::{self, Viewer};
+
+    let dir = tempfile::tempdir().unwrap();
+    let serve = free_port();
+    let stop = Arc::new(AtomicBool::new(false));
+    // They retry until the server listens.
+    let viewers = untrusted_viewers::start(([127, 0, 0, 1], serve).into(), &stop);
+    let (volume, report) = live(dir.path(), "embedded", &["--serve", &serve.to_string()]);
+    stop.store(true, Ordering::SeqCst);
+    assert!(report.contains("received 21 frames"), "{report}");
+    assert!(report.contains("lost 0 frames"), "{report}");
+    assert_eq!(
+        compare(&volume, &compound_wire_rounded_frames()),
+        (0, 0),
+        "served live vs offline compounding of the received frames"
+    );
+    for viewer in viewers {
+        let (kind, read) = viewer.join().unwrap();
+        println!("{kind:?} read {read} bytes");
+        if kind == Viewer::Reader {
+            assert!(
+                read as usize > volume.voxels.len(),
+                "a reader got only {read} bytes"
+            );
+        }
+    }
+}
+
 #[test]
 fn live_transform_streams_match_marus_compound_and_serve_slicer() {
     let dir = tempfile::tempdir().unwrap();

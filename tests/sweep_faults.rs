@@ -14,7 +14,7 @@
 //! | `camera_dropout`  | halted (`markers_lost`) within 500 ms; re-registered and resumed                                  |
 //! | `ultrasound_gap`  | halted (`ultrasound_silent`) within 600 ms; resumed when frames are back, before the gap's place  |
 //! | `ultrasound_cut`  | reported `disconnected` / `halt_while_silent`; halted within 600 ms; resumed                      |
-//! | `contact_lost`    | the sweep goes on pressing (the arm's force control holds the contact); the frames of the window are recorded, not compounded (`no_contact`) |
+//! | `contact_lost`    | the probe is held where it is, pressing (the arm's force control holds the contact): it moves < 1 mm while the force reads 0; the frames of the window are recorded, not compounded (`no_contact`); the sweep goes on when the force is back |
 //! | `force_spike`     | a 30 N reading: aborted on that state (`safety: force 30.0 N over the 15.0 N cap`), robot stopped |
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -199,6 +199,25 @@ fn seven_device_faults_in_one_sweep_each_halt_or_pass_as_designed_and_the_sweep_
     );
     assert!(halted_after(report, "robot_silent", starts[6]).is_none());
     assert!(report.abort_reason.is_none());
+    let log = read_robot_log(&dir.path().join("robot.jsonl")).unwrap();
+    let held: Vec<[f64; 3]> = log
+        .iter()
+        .filter_map(|e| match e {
+            RobotLogEntry::State(s) if (starts[6]..starts[6] + 0.3).contains(&s.time_s) => {
+                Some(s.translation_mm)
+            }
+            _ => None,
+        })
+        .collect();
+    assert!(held.len() >= 10, "{} states without contact", held.len());
+    let moved_mm = held
+        .iter()
+        .map(|p| {
+            ((p[0] - held[0][0]).powi(2) + (p[1] - held[0][1]).powi(2) + (p[2] - held[0][2]).powi(2)).sqrt()
+        })
+        .fold(0.0, f64::max);
+    eprintln!("contact lost: the probe moved {moved_mm:.2} mm while the force read 0 N");
+    assert!(moved_mm < 1.0, "the probe moved {moved_mm:.2} mm without contact");
 }
 
 #[test]

@@ -434,6 +434,56 @@ fn stale_state_trips_the_watchdog_within_the_stated_time() {
     assert!(!arm.latest_state().unwrap().unwrap().value.halted);
 }
 
+/// The robot application crashes (SIGKILL, nothing unregistered) and is started again, as a new node
+/// on new ports: the driver's state goes stale (the watchdog's `Timeout`, which the controller answers by
+/// holding), the driver finds the new node through the master by itself (roslibrust re-subscribes on the
+/// master's publisher update, retrying with backoff) within 10 s, reports the interruption once on the
+/// next command, and the command after it reaches the new robot.
+#[test]
+fn a_crashed_and_restarted_robot_application_is_found_again_and_commanded() {
+    let master = RosMaster::start();
+    let (standin, mut arm) = start(&master);
+    wait_for("the first state", Duration::from_secs(5), || {
+        arm.latest_state().ok().flatten()
+    });
+    standin.crash();
+    wait_for("the watchdog", Duration::from_secs(5), || {
+        matches!(arm.latest_state(), Err(DeviceError::Timeout { .. })).then_some(())
+    });
+    let restarted_at = Instant::now();
+    let gen_dir = master.scratch().join("gen");
+    let args: Vec<String> = vec![
+        "--gen-dir".into(),
+        gen_dir.display().to_string(),
+        "--rate-hz".into(),
+        "100".into(),
+    ];
+    let mut standin = StandIn::spawn(&master, "iiwa_standin.py", &args);
+    let state = wait_for("state from the restarted robot", Duration::from_secs(10), || {
+        arm.latest_state().ok().flatten()
+    });
+    eprintln!(
+        "measured: state again {:.2} s after the restarted robot application started",
+        restarted_at.elapsed().as_secs_f64()
+    );
+    let start_mm = state.value.base_from_probe.translation.vector;
+    assert!(
+        (start_mm - Vector3::new(500.0, 0.0, 300.0)).norm() < 0.5,
+        "{start_mm:?}"
+    );
+    let target = at(500.0, 0.0, 290.0);
+    match arm.command(&command(target, None, 20.0)) {
+        Err(DeviceError::SafetyStop { reason, .. }) => assert!(reason.contains("old"), "{reason}"),
+        other => panic!("the interruption was not reported: {other:?}"),
+    }
+    arm.command(&command(target, None, 20.0)).unwrap();
+    wait_until_at(&mut arm, &target, Duration::from_secs(10));
+    assert!(
+        !events(&standin.dump(), "pose").is_empty(),
+        "the restarted robot received no setpoint"
+    );
+}
+
 #[test]
 fn a_measured_overload_halts_and_is_reported() {
     let master = RosMaster::start();

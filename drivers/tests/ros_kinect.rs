@@ -165,6 +165,39 @@ fn frames_arrive_pixel_exact_with_intrinsics_and_pairing_by_stamp() {
     assert_eq!(got.value.ir, frames[2].ir);
     assert_eq!(kinect.dropped_frames().0, 1, "frame 1's colour was superseded");
     assert_eq!(kinect.rejected_images(), 0);
+
+    // The camera driver crashes (SIGKILL) and is started again as a new node: the driver finds it through
+    // the master by itself (roslibrust re-subscribes on the publisher update) and frames arrive again.
+    // The new publisher drops what it sends before the driver is connected, so frame 0 is sent until it
+    // arrives.
+    standin.crash();
+    let mut standin = StandIn::spawn(
+        &master,
+        "kinect_standin.py",
+        &["--frames-dir".into(), dir.display().to_string()],
+    );
+    let restarted_at = Instant::now();
+    let got = wait_for(
+        "a frame from the restarted camera driver",
+        Duration::from_secs(10),
+        || {
+            standin.send("publish 0 3");
+            let until = Instant::now() + Duration::from_millis(300);
+            while Instant::now() < until {
+                if let Some(frame) = kinect.poll().unwrap() {
+                    return Some(frame);
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            None
+        },
+    );
+    eprintln!(
+        "measured: frames again {:.2} s after the restarted camera driver started",
+        restarted_at.elapsed().as_secs_f64()
+    );
+    assert_eq!(got.value.rgb, frames[0].rgb);
+    assert_eq!(got.value.depth, frames[0].depth);
 }
 
 #[test]

@@ -4,7 +4,7 @@
 //! ```text
 //!  --connect --> IgtlUltrasoundSource (Image_Reference, or IMAGE + TRANSFORMs paired by timestamp)
 //!       --> TrackedFrame --> GrowingVolume (engine, add as frames arrive) --> OUT.mha
-//!                                 \--snapshot every 0.5 s--> SlicerServer (--serve PORT)
+//!                                 \--slice (<= 30 Hz), snapshot every 0.5 s--> SlicerServer (--serve PORT)
 //! ```
 //!
 //! Extent: the engine's `GrowingVolume` compounds into the config's explicit box, or, with PLUS's
@@ -29,9 +29,10 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
+use marus::live::LiveCompounding;
 use marus_drivers::igtl::{
-    ClientOptions, IgtlTimestamp, IgtlUltrasoundSource, PoseSource, ProbeCalibration, SlicerOptions,
-    SlicerServer, UltrasoundStreamConfig,
+    ClientOptions, IgtlUltrasoundSource, PoseSource, ProbeCalibration, SlicerOptions, SlicerServer,
+    UltrasoundStreamConfig,
 };
 use marus_drivers::{Clock, SystemClock, UltrasoundSource};
 use marus_engine::TrackedFrame;
@@ -89,9 +90,6 @@ pub struct LiveArgs {
     #[arg(long)]
     pub allow_drops: bool,
 }
-
-/// How often the served volume is refreshed.
-const SERVE_INTERVAL: Duration = Duration::from_millis(500);
 
 fn stream_config(
     args: &LiveArgs,
@@ -159,18 +157,17 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<()> {
     let stream = stream_config(args, plus.as_ref())?;
     let source_config_device = stream.image_device.clone();
     let mut source = IgtlUltrasoundSource::connect(stream, Arc::clone(&clock));
-    let mut slicer = args
+    let slicer = args
         .serve
         .map(|port| SlicerServer::bind(&format!("0.0.0.0:{port}"), SlicerOptions::default()))
         .transpose()
         .context("starting the 3D Slicer server (--serve)")?;
-    let mut live = GrowingVolume::new(config, options, spec);
+    let mut live = LiveCompounding::new(GrowingVolume::new(config, options, spec), slicer);
     let stop = marus::interrupt::stop_on_signals().context("installing the SIGINT/SIGTERM handler")?;
     // No robot here: a second signal has no stop command to wait for.
     stop.note_stop_sent();
 
     let started = Instant::now();
-    let mut last_served = Instant::now();
     let mut received = 0u64;
     let mut first_frame_at = None;
     let done = |received: u64, started: Instant| {
@@ -217,25 +214,13 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<()> {
             };
             first_frame_at.get_or_insert_with(Instant::now);
             received += 1;
-            if let Some(s) = slicer.as_mut() {
-                let stamp = IgtlTimestamp::from_secs_f64(stamped.time_s);
-                s.publish_slice(&stamped.value.image, &reference_from_image, stamp)?;
-            }
             live.add(TrackedFrame::new(
                 stamped.value.image,
                 reference_from_image,
                 stamped.time_s,
             ))?;
         }
-        if let Some(s) = slicer.as_mut()
-            && last_served.elapsed() >= SERVE_INTERVAL
-        {
-            if let Some(volume) = live.snapshot()? {
-                s.publish_volume(&volume, IgtlTimestamp::from_secs_f64(clock.now_s()))?;
-            }
-            s.service();
-            last_served = Instant::now();
-        }
+        live.serve(clock.now_s())?;
     }
     // What arrived after the stop condition is not compounded, but it is not "lost" either.
     let stats = source.stats();
@@ -264,11 +249,8 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<()> {
         );
     }
     let finish_started = Instant::now();
-    let result = live.finish()?;
+    let (result, _slicer) = live.finish(clock.now_s())?;
     let volume = &result.volume;
-    if let Some(s) = slicer.as_mut() {
-        s.publish_volume(volume, IgtlTimestamp::from_secs_f64(clock.now_s()))?;
-    }
     write_volume(output, volume, VolumeWriteOptions::default())
         .with_context(|| format!("writing {}", output.display()))?;
 

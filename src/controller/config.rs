@@ -48,6 +48,10 @@ pub struct ControllerConfig {
     pub ultrasound_timeout_s: f64,
     /// Halted for want of B-mode frames this long (the source reconnecting) ends the sweep, s.
     pub ultrasound_abort_s: f64,
+    /// A contact force out of its band while imaging holds the probe where it is (the path does not
+    /// advance, so the volume gets no gap) while the arm's force control presses on; not back in the band
+    /// within this, the probe is lifted and the contact approached again at the same place, s.
+    pub contact_regain_s: f64,
     /// Camera frames tried for planning before giving up.
     pub planning_attempts: usize,
     /// Plan/monitor markers within this distance of a marker-source observation are the same marker, mm.
@@ -84,6 +88,7 @@ impl Default for ControllerConfig {
             blind_abort_s: 60.0,
             ultrasound_timeout_s: 0.5,
             ultrasound_abort_s: 10.0,
+            contact_regain_s: 2.0,
             planning_attempts: 5,
             marker_association_mm: 15.0,
             safety: SafetyLimits::default(),
@@ -115,6 +120,7 @@ impl ControllerConfig {
             ("blind_abort_s", self.blind_abort_s),
             ("ultrasound_timeout_s", self.ultrasound_timeout_s),
             ("ultrasound_abort_s", self.ultrasound_abort_s),
+            ("contact_regain_s", self.contact_regain_s),
             ("marker_association_mm", self.marker_association_mm),
         ] {
             positive(key, value)?;

@@ -1,9 +1,12 @@
 //! Helpers shared by the end-to-end tests in `tests/` (each uses it with `mod support;`): running the
 //! `marus` binary, temporary folders, reading volumes and counting the voxels two volumes differ in,
-//! the JSON shapes the CLI reads and writes (points, row-major matrices), and a short twin scenario.
+//! the JSON shapes the CLI reads and writes (points, row-major matrices), a short twin scenario, and
+//! untrusted 3D Slicer viewers for a served `marus live`.
 
 // Every test binary compiles this module whole and uses only part of it.
 #![allow(dead_code)]
+
+pub mod untrusted_viewers;
 
 use std::path::Path;
 use std::process::{Command, Output};

@@ -205,8 +205,14 @@ fn run_client(
             Ok(()) => read_until_failure(&mut connection, stop, |received| match received {
                 Received::Message { message, arrival } => {
                     events.push_data(ClientEvent::Message { message, arrival });
+                    Ok(())
                 }
-                Received::Rejected(e) => events.push_control(ClientEvent::Rejected(e)),
+                // Data, not control: a peer sending garbage faster than it is read must not grow the
+                // queue; a rejection that does not fit is counted as a dropped message.
+                Received::Rejected(e) => {
+                    events.push_data(ClientEvent::Rejected(e));
+                    Ok(())
+                }
             }),
         };
         connection.shutdown();

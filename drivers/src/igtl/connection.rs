@@ -250,18 +250,19 @@ pub(crate) enum Received {
     Rejected(IgtlError),
 }
 
-/// Reads messages until the connection fails or `stop` is set; returns why it ended.
+/// Reads messages until the connection fails, `stop` is set or `deliver` refuses to go on; returns why it
+/// ended.
 pub(crate) fn read_until_failure(
     connection: &mut Connection,
     stop: &AtomicBool,
-    mut deliver: impl FnMut(Received),
+    mut deliver: impl FnMut(Received) -> Result<(), IgtlError>,
 ) -> IgtlError {
     loop {
         if stop.load(Ordering::SeqCst) {
             return IgtlError::Closed;
         }
-        match connection.receive_timeout(POLL_INTERVAL) {
-            Ok(None) => {}
+        let delivered = match connection.receive_timeout(POLL_INTERVAL) {
+            Ok(None) => Ok(()),
             Ok(Some(message)) => deliver(Received::Message {
                 message,
                 arrival: Instant::now(),
@@ -269,6 +270,9 @@ pub(crate) fn read_until_failure(
             Err(e) if e.connection_survives() => deliver(Received::Rejected(e)),
             Err(_) if stop.load(Ordering::SeqCst) => return IgtlError::Closed,
             Err(e) => return e,
+        };
+        if let Err(e) = delivered {
+            return e;
         }
     }
 }

@@ -96,6 +96,15 @@ pub enum IgtlError {
         /// Bytes received.
         received: u64,
     },
+    /// A peer sent nothing but rejected messages for too long; it was disconnected so that it cannot keep
+    /// a reader busy with garbage.
+    #[error("disconnected after {rejected} rejected messages in a row, none well-formed (last: {last})")]
+    TooManyRejected {
+        /// Rejected messages in a row.
+        rejected: u32,
+        /// The last rejection.
+        last: String,
+    },
     /// A socket operation failed.
     #[error("socket error: {0}")]
     Io(#[from] std::io::Error),

@@ -70,9 +70,9 @@ pub use message::{
     QueryKind, ScalarType, StatusContent, StringContent, TrackingElement, TrackingKind,
 };
 pub use pairing::{PoseLookup, PoseMatch, PoseTrack};
-pub use server::{ClientId, IgtlServer, ServerEvent, ServerOptions};
+pub use server::{ClientId, EncodedMessage, IgtlServer, ServerEvent, ServerOptions};
 pub use settings::{IgtlSourceSettings, IgtlStream};
-pub use slicer::{SlicerFrame, SlicerOptions, SlicerServer};
+pub use slicer::{SLICER_MAX_CLIENT_BODY_BYTES, SlicerFrame, SlicerOptions, SlicerServer};
 pub use ultrasound::{
     DeviceClock, IgtlUltrasoundSource, PoseSource, ProbeCalibration, TimestampMapper, UltrasoundStreamConfig,
     UltrasoundStreamStats, device_names, gray_image_from,

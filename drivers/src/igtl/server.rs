@@ -12,6 +12,13 @@
 //! gets the latest state instead of an ever-growing backlog; replacements are counted
 //! ([`IgtlServer::superseded_messages`]). [`IgtlServer::send_to`] and [`IgtlServer::broadcast`] queue every
 //! message; a client whose backlog exceeds [`ServerOptions::send_queue_capacity`] is disconnected.
+//!
+//! Clients are untrusted (anything on the network can connect), so everything a client can make the
+//! server hold is bounded: at most [`ServerOptions::max_clients`] connections (more are closed on
+//! accept and counted), per client at most one unsent message per published stream plus
+//! `send_queue_capacity` others, bodies no larger than the read cap, received messages and rejections in
+//! one bounded queue, and a client that sends [`ServerOptions::max_rejected_in_a_row`] rejected messages
+//! without a good one in between is disconnected ([`IgtlError::TooManyRejected`]).
 
 use std::collections::{HashMap, VecDeque};
 use std::io::Write;
@@ -38,6 +45,10 @@ pub struct ServerOptions {
     pub queue_capacity: usize,
     /// Most queued (non-replaceable) messages per client before it is considered stuck and dropped.
     pub send_queue_capacity: usize,
+    /// Most clients connected at once; a connection beyond it is closed as soon as it is accepted.
+    pub max_clients: usize,
+    /// Rejected messages (bad CRC, malformed) in a row after which a client is disconnected.
+    pub max_rejected_in_a_row: u32,
 }
 
 impl Default for ServerOptions {
@@ -46,6 +57,8 @@ impl Default for ServerOptions {
             read: ReadOptions::default(),
             queue_capacity: 512,
             send_queue_capacity: 64,
+            max_clients: 32,
+            max_rejected_in_a_row: 8,
         }
     }
 }
@@ -89,6 +102,39 @@ struct Outgoing {
     /// `(type name, device name)` for replaceable (published) messages.
     key: Option<(String, String)>,
     bytes: Arc<[u8]>,
+}
+
+/// A message encoded once, to be published to any number of clients without encoding it again (the
+/// bytes are shared, not copied, between the clients' queues).
+#[derive(Debug, Clone)]
+pub struct EncodedMessage {
+    key: (String, String),
+    bytes: Arc<[u8]>,
+}
+
+impl EncodedMessage {
+    /// Encodes `message`.
+    pub fn new(message: &Message) -> Result<Self, IgtlError> {
+        Ok(Self {
+            key: (message.content.type_name(), message.device_name.clone()),
+            bytes: message.encode()?.into(),
+        })
+    }
+
+    /// The device name.
+    pub fn device_name(&self) -> &str {
+        &self.key.1
+    }
+
+    /// The encoded size, header included.
+    pub fn len(&self) -> usize {
+        self.bytes.len()
+    }
+
+    /// Whether it has no bytes (never, for an encoded message).
+    pub fn is_empty(&self) -> bool {
+        self.bytes.is_empty()
+    }
 }
 
 struct Mailbox {
@@ -137,6 +183,10 @@ impl ClientWriter {
         Ok(false)
     }
 
+    fn queued_bytes(&self) -> u64 {
+        self.lock().queue.iter().map(|o| o.bytes.len() as u64).sum()
+    }
+
     fn run(&self) -> Result<(), IgtlError> {
         let mut stream = &self.stream;
         loop {
@@ -162,6 +212,7 @@ struct Shared {
     events: EventQueue<ServerEvent>,
     stop: AtomicBool,
     superseded: AtomicU64,
+    refused_clients: AtomicU64,
     options: ServerOptions,
 }
 
@@ -189,6 +240,7 @@ impl IgtlServer {
             events: EventQueue::new(options.queue_capacity),
             stop: AtomicBool::new(false),
             superseded: AtomicU64::new(0),
+            refused_clients: AtomicU64::new(0),
             options,
         });
         let accept_shared = Arc::clone(&shared);
@@ -232,19 +284,40 @@ impl IgtlServer {
         self.shared.superseded.load(Ordering::Relaxed)
     }
 
+    /// Connections closed on accept because [`ServerOptions::max_clients`] were connected.
+    pub fn refused_clients(&self) -> u64 {
+        self.shared.refused_clients.load(Ordering::Relaxed)
+    }
+
+    /// Bytes queued for all clients and not yet written to their sockets (a message shared by several
+    /// clients counts once per client): what slow readers make the server hold.
+    pub fn queued_bytes(&self) -> u64 {
+        self.all_clients().iter().map(|(_, w)| w.queued_bytes()).sum()
+    }
+
     fn enqueue(
         &self,
         targets: &[(ClientId, Arc<ClientWriter>)],
         message: &Message,
         replaceable: bool,
     ) -> Result<usize, IgtlError> {
-        let bytes: Arc<[u8]> = message.encode()?.into();
-        let key = replaceable.then(|| (message.content.type_name(), message.device_name.clone()));
+        let encoded = EncodedMessage::new(message)?;
+        Ok(self.enqueue_encoded(targets, &encoded, replaceable))
+    }
+
+    fn enqueue_encoded(
+        &self,
+        targets: &[(ClientId, Arc<ClientWriter>)],
+        encoded: &EncodedMessage,
+        replaceable: bool,
+    ) -> usize {
+        let key = replaceable.then(|| encoded.key.clone());
+        let bytes = &encoded.bytes;
         let mut delivered = 0;
         for (_, writer) in targets {
             let outgoing = Outgoing {
                 key: key.clone(),
-                bytes: Arc::clone(&bytes),
+                bytes: Arc::clone(bytes),
             };
             // A refused push means the client is closed (or was just dropped for a full queue).
             if let Ok(replaced) = writer.push(outgoing, self.shared.options.send_queue_capacity) {
@@ -254,7 +327,7 @@ impl IgtlServer {
                 }
             }
         }
-        Ok(delivered)
+        delivered
     }
 
     fn all_clients(&self) -> Vec<(ClientId, Arc<ClientWriter>)> {
@@ -295,12 +368,18 @@ impl IgtlServer {
 
     /// Publishes to the given clients only.
     pub fn publish_to(&self, clients: &[ClientId], message: &Message) -> Result<usize, IgtlError> {
+        Ok(self.publish_encoded_to(clients, &EncodedMessage::new(message)?))
+    }
+
+    /// Publishes an already encoded message to the given clients (replacing an unsent one of the same
+    /// type and device for each); returns to how many.
+    pub fn publish_encoded_to(&self, clients: &[ClientId], message: &EncodedMessage) -> usize {
         let targets: Vec<_> = self
             .all_clients()
             .into_iter()
             .filter(|(id, _)| clients.contains(id))
             .collect();
-        self.enqueue(&targets, message, true)
+        self.enqueue_encoded(&targets, message, true)
     }
 }
 
@@ -322,6 +401,11 @@ fn accept_loop(listener: &TcpListener, shared: &Arc<Shared>) {
     let mut threads = Vec::new();
     while !shared.stop.load(Ordering::SeqCst) {
         match listener.accept() {
+            Ok((stream, _)) if shared.clients().len() >= shared.options.max_clients => {
+                // Refused at once: a flood of connections must not become a flood of threads.
+                let _ = stream.shutdown(Shutdown::Both);
+                shared.refused_clients.fetch_add(1, Ordering::Relaxed);
+            }
             Ok((stream, peer)) => {
                 let id = next_id;
                 next_id += 1;
@@ -390,18 +474,32 @@ fn start_client(
     Some([writer_thread, reader_thread])
 }
 
-/// Reads one client's messages into the server's queue until its connection fails.
+/// Reads one client's messages into the server's queue until its connection fails, or until it has sent
+/// too many rejected messages in a row.
 fn read_client(connection: &mut Connection, client: ClientId, shared: &Shared) -> IgtlError {
+    let mut rejected_in_a_row = 0u32;
     read_until_failure(connection, &shared.stop, |received| match received {
         Received::Message { message, arrival } => {
+            rejected_in_a_row = 0;
             shared.events.push_data(ServerEvent::Message {
                 client,
                 message,
                 arrival,
             });
+            Ok(())
         }
-        Received::Rejected(error) => shared
-            .events
-            .push_control(ServerEvent::Rejected { client, error }),
+        Received::Rejected(error) => {
+            rejected_in_a_row += 1;
+            let last = (rejected_in_a_row >= shared.options.max_rejected_in_a_row).then(|| error.to_string());
+            // Data, not control: a client must not grow the queue with rejections either.
+            shared.events.push_data(ServerEvent::Rejected { client, error });
+            match last {
+                Some(last) => Err(IgtlError::TooManyRejected {
+                    rejected: rejected_in_a_row,
+                    last,
+                }),
+                None => Ok(()),
+            }
+        }
     })
 }

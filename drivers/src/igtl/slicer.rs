@@ -15,6 +15,12 @@
 //! Queries: `GET_IMAGE` (with a device name, or empty for all) is answered with the latest image (an empty
 //! IMAGE body when there is none yet, as the protocol asks); `STP_IMAGE` pauses the stream for that
 //! client and `STT_IMAGE` resumes it, both acknowledged with `RTS_IMAGE` 0.
+//!
+//! Viewers are untrusted and may be slow: each image is encoded once and its bytes shared by every
+//! client's queue, a viewer that has not yet read the previous volume gets the newest one in its place
+//! (never a backlog), and an answer to `GET_IMAGE` is the latest image, replacing an unsent one, so that
+//! a client repeating the query cannot make the server hold more. Clients send only queries, so their
+//! messages are capped at [`SLICER_MAX_CLIENT_BODY_BYTES`].
 
 use std::collections::{HashMap, HashSet};
 use std::time::Duration;
@@ -22,12 +28,17 @@ use std::time::Duration;
 use marus_engine::{GrayImage, Volume};
 use nalgebra::{Matrix4, Vector3};
 
+use crate::igtl::connection::ReadOptions;
 use crate::igtl::error::IgtlError;
 use crate::igtl::header::IgtlTimestamp;
 use crate::igtl::message::{
     Content, CoordinateSystem, DataType, ImageContent, ImageMatrix, Message, QueryKind, ScalarType,
 };
-use crate::igtl::server::{ClientId, IgtlServer, ServerEvent, ServerOptions};
+use crate::igtl::server::{ClientId, EncodedMessage, IgtlServer, ServerEvent, ServerOptions};
+
+/// Largest message body accepted from a viewer: queries have empty bodies, and a STRING or STATUS a
+/// client may send fits many times over.
+pub const SLICER_MAX_CLIENT_BODY_BYTES: u64 = 64 << 10;
 
 /// What the reference space is, for Slicer.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -70,7 +81,13 @@ impl Default for SlicerOptions {
             volume_device: "marus_volume".to_owned(),
             slice_device: "marus_slice".to_owned(),
             frame: SlicerFrame::default(),
-            server: ServerOptions::default(),
+            server: ServerOptions {
+                read: ReadOptions {
+                    max_body_bytes: SLICER_MAX_CLIENT_BODY_BYTES,
+                    ..ReadOptions::default()
+                },
+                ..ServerOptions::default()
+            },
         }
     }
 }
@@ -79,7 +96,7 @@ impl Default for SlicerOptions {
 pub struct SlicerServer {
     server: IgtlServer,
     options: SlicerOptions,
-    latest: HashMap<String, Message>,
+    latest: HashMap<String, EncodedMessage>,
     known_clients: HashSet<ClientId>,
     paused: HashSet<ClientId>,
 }
@@ -168,9 +185,10 @@ impl SlicerServer {
 
     fn publish(&mut self, message: Message) -> Result<usize, IgtlError> {
         self.service();
+        let encoded = EncodedMessage::new(&message)?;
         let targets: Vec<ClientId> = self.active_clients();
-        let sent = self.server.publish_to(&targets, &message)?;
-        self.latest.insert(message.device_name.clone(), message);
+        let sent = self.server.publish_encoded_to(&targets, &encoded);
+        self.latest.insert(message.device_name, encoded);
         Ok(sent)
     }
 
@@ -220,10 +238,10 @@ impl SlicerServer {
         // A client that went away between its query and the answer needs no answer.
         match query.content {
             Content::Query(QueryKind::Get, DataType::Image) => {
-                let replies: Vec<Message> = if query.device_name.is_empty() {
-                    self.latest.values().cloned().collect()
+                let replies: Vec<&EncodedMessage> = if query.device_name.is_empty() {
+                    self.latest.values().collect()
                 } else {
-                    self.latest.get(&query.device_name).cloned().into_iter().collect()
+                    self.latest.get(&query.device_name).into_iter().collect()
                 };
                 if replies.is_empty() {
                     let empty = Message::new(
@@ -234,7 +252,7 @@ impl SlicerServer {
                     let _ = self.server.send_to(client, &empty);
                 }
                 for reply in replies {
-                    let _ = self.server.send_to(client, &reply);
+                    self.server.publish_encoded_to(&[client], reply);
                 }
             }
             Content::Query(kind @ (QueryKind::Start | QueryKind::Stop), DataType::Image) => {

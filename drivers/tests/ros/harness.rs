@@ -209,6 +209,13 @@ impl StandIn {
         }
     }
 
+    /// Kills the stand-in with SIGKILL, as a crash would: it unregisters nothing from the master.
+    pub fn crash(mut self) {
+        self.stdin.take();
+        signal_group(self.child.id(), "KILL");
+        let _ = self.child.wait();
+    }
+
     /// The stand-in's record (`dump`), as JSON.
     pub fn dump(&mut self) -> serde_json::Value {
         self.send("dump");

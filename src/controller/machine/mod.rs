@@ -73,6 +73,10 @@ pub const FORCE_SIGN_MIN_ADVANCE_MM: f64 = 0.5;
 /// stopped from the first moment; the retract only lifts the probe off the patient), s.
 pub const INTERRUPT_RETRACT_S: f64 = 10.0;
 
+/// Times in one sweep the contact may be approached again after it did not come back within
+/// [`ControllerConfig::contact_regain_s`]; once more ends the sweep (the skin or the setup needs a look).
+pub const MAX_CONTACT_REAPPROACHES: u32 = 3;
+
 /// What the controller reacts to.
 #[derive(Debug, Clone)]
 pub enum Event {
@@ -442,6 +446,10 @@ pub struct SweepController {
     last_command_s: Option<f64>,
     progress_history: VecDeque<(f64, f64)>,
     contact_since_s: Option<f64>,
+    /// While imaging: since when (robot state time) the contact force has been out of its band.
+    contact_lost_since_s: Option<f64>,
+    /// Re-approaches made because the contact did not come back (see [`MAX_CONTACT_REAPPROACHES`]).
+    contact_reapproaches: u32,
     /// The probe pose where the current descent started (for the contact-force sign check).
     descent_start: Option<Isometry3<f64>>,
     /// Consecutive robot states of this descent whose axial force reads as a reaction (see
@@ -503,6 +511,8 @@ impl SweepController {
             last_command_s: None,
             progress_history: VecDeque::new(),
             contact_since_s: None,
+            contact_lost_since_s: None,
+            contact_reapproaches: 0,
             descent_start: None,
             reversed_force_samples: 0,
             force_sign_confirmed: false,

@@ -5,8 +5,8 @@ use marus_pipeline::monitor::{Monitor, MonitorState};
 use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 
 use super::{
-    ApproachStage, Command, ExecutedSample, FORCE_SIGN_MIN_ADVANCE_MM, FORCE_SIGN_SAMPLES, HaltCause, Phase,
-    SweepController, ViewClearing,
+    ApproachStage, Command, ExecutedSample, FORCE_SIGN_MIN_ADVANCE_MM, FORCE_SIGN_SAMPLES, HaltCause,
+    MAX_CONTACT_REAPPROACHES, Phase, SweepController, ViewClearing,
 };
 use crate::controller::path::SweepPath;
 
@@ -368,6 +368,7 @@ impl SweepController {
         out: &mut Vec<Command>,
     ) -> Option<RobotCommand> {
         let position = Point3::from(state.value.base_from_probe.translation.vector);
+
         let window = (
             self.s_measured_mm - 5.0,
             self.s_measured_mm + 5.0 + self.config.lead_mm,
@@ -396,11 +397,94 @@ impl SweepController {
             self.drive(now_s, out);
             return None;
         }
+        let force = state.value.wrench.force_n.z;
+        if (force - self.config.contact_force_n).abs() > self.config.contact_band_n {
+            return self.hold_for_contact(path, state.time_s, force, now_s, out);
+        }
+        if let Some(since) = self.contact_lost_since_s.take() {
+            self.log.timeline.push((
+                now_s,
+                format!(
+                    "contact force back in its band after {:.0} ms: sweeping on",
+                    (state.time_s - since) * 1e3
+                ),
+            ));
+            // The hold is not progress time: the path advances from here, not by the time held.
+            self.last_command_s = Some(now_s);
+        }
         let dt = self.last_command_s.map_or(0.0, |t| (now_s - t).max(0.0));
         self.last_command_s = Some(now_s);
         self.s_command_mm = (self.s_command_mm + self.config.sweep_speed_mm_s * dt)
             .min(self.s_measured_mm + self.config.lead_mm)
             .min(path.end_mm());
+        Some(RobotCommand {
+            base_from_probe: path.pose_at(self.s_command_mm),
+            contact_force_n: Some(self.config.contact_force_n),
+            max_speed_mm_s: self.config.sweep_speed_mm_s,
+        })
+    }
+
+    /// Imaging with the contact force out of its band: the frames are not compounded (`no_contact`), so
+    /// the path must not move on without them. The probe is held at its measured place along the path,
+    /// pressing with the contact force, until the force is back; after
+    /// [`ControllerConfig::contact_regain_s`] the probe is lifted and the contact approached again there,
+    /// at most [`MAX_CONTACT_REAPPROACHES`] times.
+    fn hold_for_contact(
+        &mut self,
+        path: &SweepPath,
+        state_time_s: f64,
+        force: f64,
+        now_s: f64,
+        out: &mut Vec<Command>,
+    ) -> Option<RobotCommand> {
+        let since = if let Some(since) = self.contact_lost_since_s {
+            since
+        } else {
+            self.contact_lost_since_s = Some(state_time_s);
+            self.s_command_mm = self.s_measured_mm;
+            self.log.timeline.push((
+                now_s,
+                format!(
+                    "contact force {force:.1} N out of {:.1} +- {:.1} N at {:.1} mm: holding the probe there",
+                    self.config.contact_force_n, self.config.contact_band_n, self.s_measured_mm
+                ),
+            ));
+            state_time_s
+        };
+        if state_time_s - since >= self.config.contact_regain_s {
+            self.contact_lost_since_s = None;
+            if self.contact_reapproaches >= MAX_CONTACT_REAPPROACHES {
+                self.abort(
+                    format!(
+                        "contact lost: the force stayed out of {:.1} +- {:.1} N for {:.1} s at {:.1} mm after \
+                         {MAX_CONTACT_REAPPROACHES} re-approaches",
+                        self.config.contact_force_n,
+                        self.config.contact_band_n,
+                        self.config.contact_regain_s,
+                        self.s_measured_mm
+                    ),
+                    now_s,
+                    out,
+                );
+                return None;
+            }
+            self.contact_reapproaches += 1;
+            self.log.timeline.push((
+                now_s,
+                format!(
+                    "contact not back within {:.1} s: lifting and approaching again at {:.1} mm",
+                    self.config.contact_regain_s, self.s_measured_mm
+                ),
+            ));
+            self.lift_target = None;
+            self.phase = Phase::Approach {
+                s_mm: self.s_measured_mm,
+                stage: ApproachStage::Lift,
+            };
+            self.drive(now_s, out);
+            return None;
+        }
+        self.last_command_s = Some(now_s);
         Some(RobotCommand {
             base_from_probe: path.pose_at(self.s_command_mm),
             contact_force_n: Some(self.config.contact_force_n),

@@ -1,10 +1,11 @@
 //! B-mode frames: recorded always, compounded only while sweeping in contact, after the holdback, and
-//! never when taken while the object moved; what a loss of contact does today.
+//! never when taken while the object moved; a loss of contact holds the probe in place, then approaches
+//! again.
 
 use marus_drivers::recording::SkipReason;
 use nalgebra::Vector3;
 
-use super::super::{Command, HaltCause, Phase};
+use super::super::{Command, HaltCause, MAX_CONTACT_REAPPROACHES, Phase};
 use super::script::{DT_S, FRAME_RATE_HZ, Motion, Rig, robot_commands, twin};
 use crate::controller::ControllerConfig;
 
@@ -132,20 +133,20 @@ fn frames_between_a_motions_onset_and_its_detection_are_recorded_but_not_compoun
 }
 
 #[test]
-fn a_contact_force_that_drops_to_zero_keeps_the_sweep_going_and_its_frames_are_not_compounded() {
+fn a_contact_force_that_drops_to_zero_holds_the_probe_in_place_and_its_frames_are_not_compounded() {
     let config = ControllerConfig::default();
     let mut rig = Rig::sweeping(config.clone());
     rig.ultrasound_online = true;
     rig.run_for(2.0);
     let lost_s = rig.now_s() + DT_S;
     rig.arm.force_override = Some(0.0);
-    let progress_before = rig.controller.status().progress;
     rig.run_for(0.5);
     let regained_s = rig.now_s() + DT_S;
+    let progress_at_regain = rig.controller.status().progress;
     rig.arm.force_override = None;
     rig.run_for(config.holdback_s + 1.0);
-    // No halt and no abort: the robot is still commanded along the path in force mode, so its own
-    // force control presses back onto the surface.
+    // No halt and no abort: the robot is held where it is in force mode, so its own force control
+    // presses back onto the surface, and the path does not move on without the frames.
     assert_eq!(*rig.phase(), Phase::Sweep);
     assert!(
         rig.phases.iter().all(|(t, _)| *t < lost_s),
@@ -160,7 +161,23 @@ fn a_contact_force_that_drops_to_zero_keeps_the_sweep_going_and_its_frames_are_n
             e.time_s
         );
     }
-    assert!(rig.controller.status().progress > progress_before);
+    // The first state without contact arrives one step after the loss began; the probe moves at most the
+    // distance of that step and the commanded lead it had then.
+    let held: Vec<_> = rig
+        .states
+        .iter()
+        .filter(|s| s.time_s >= lost_s + DT_S && s.time_s < regained_s)
+        .map(|s| s.value.base_from_probe.translation.vector)
+        .collect();
+    let moved_mm = held.iter().map(|p| (p - held[0]).norm()).fold(0.0, f64::max);
+    assert!(
+        moved_mm <= config.lead_mm + config.sweep_speed_mm_s * DT_S,
+        "the probe moved {moved_mm:.2} mm without contact"
+    );
+    assert!(
+        rig.controller.status().progress > progress_at_regain,
+        "the sweep goes on once the contact is back"
+    );
     let recorded = rig.recorded();
     let without: Vec<_> = recorded
         .iter()
@@ -188,5 +205,49 @@ fn a_contact_force_that_drops_to_zero_keeps_the_sweep_going_and_its_frames_are_n
     assert!(
         after.iter().all(|f| f.compounded),
         "compounding resumes with the contact"
+    );
+}
+
+#[test]
+fn a_contact_that_does_not_come_back_is_approached_again_at_its_place_and_after_three_times_the_sweep_ends() {
+    let config = ControllerConfig::default();
+    let mut rig = Rig::sweeping(config.clone());
+    rig.run_for(1.0);
+    for attempt in 1..=MAX_CONTACT_REAPPROACHES {
+        let lost_s = rig.now_s() + DT_S;
+        let progress = rig.controller.status().progress;
+        rig.arm.force_override = Some(0.0);
+        let reapproach_s = rig
+            .run_until(lost_s + 5.0, |r| matches!(r.phase(), Phase::Approach { .. }))
+            .expect("approached again");
+        let waited_s = reapproach_s - lost_s;
+        assert!(
+            (config.contact_regain_s..config.contact_regain_s + 2.0 * DT_S + 1e-9).contains(&waited_s),
+            "attempt {attempt}: approached again {waited_s:.3} s after the loss"
+        );
+        // Lifted without force, along the probe axis.
+        let first = robot_commands(rig.since(reapproach_s - 1e-9))
+            .first()
+            .map(|(_, c)| (*c).clone())
+            .expect("a lift command");
+        assert_eq!(first.contact_force_n, None);
+        rig.arm.force_override = None;
+        rig.run_until(reapproach_s + 30.0, |r| *r.phase() == Phase::Sweep)
+            .expect("sweeping again");
+        let again = rig.controller.status().progress;
+        assert!(
+            (again - progress).abs() < 0.02,
+            "attempt {attempt}: resumed at progress {again:.3}, lost at {progress:.3}"
+        );
+        rig.run_for(0.5);
+    }
+    rig.arm.force_override = Some(0.0);
+    rig.run_until(rig.now_s() + 5.0, |r| *r.phase() == Phase::Aborted)
+        .expect("the sweep ends");
+    let reason = rig.abort_reason();
+    assert!(
+        reason.starts_with("contact lost: the force stayed out of 5.0 +- 2.0 N for 2.0 s")
+            && reason.ends_with("after 3 re-approaches"),
+        "{reason}"
     );
 }
