@@ -12,7 +12,8 @@
 //! lumen, nothing outside the block) times the object-fixed speckle envelope, attenuated with depth,
 //! log-compressed to u8. A column whose face point is not in contact with the gel (above the surface
 //! by more than `contact_tolerance_mm`, or off the block) gets no signal. The tissue is not deformed in
-//! the image: the probe sinks its indentation depth into a rigid gel.
+//! the image: the probe sinks its indentation depth into a rigid gel. [`render_lumen_mask`] gives, with
+//! the same sampling, the true lumen of the frame (the vessel segmenter's ground truth).
 //!
 //! Pixel size: 0.25 mm resolves a 3 mm vessel with 24 pixels across and keeps a frame at 30 k pixels,
 //! about 5-10 ms to generate on one core; at 50 fps a whole sweep's frames cost seconds, and the
@@ -107,6 +108,62 @@ impl BmodeGeometry {
     }
 }
 
+/// The face point (object frame) of each column of the probe at `object_from_probe`, `None` where
+/// the column does not couple (above the surface by more than the tolerance, or off the block).
+fn coupled_faces(
+    phantom: &SimPhantom,
+    object_from_probe: &Isometry3<f64>,
+    geometry: &BmodeGeometry,
+    options: &UltrasoundOptions,
+) -> Vec<Option<Point3<f64>>> {
+    (0..geometry.columns as usize)
+        .map(|c| {
+            let face = object_from_probe * geometry.probe_point(c as f64, -0.5);
+            let coupled = phantom.over_footprint(&face)
+                && face.z >= -phantom.shape.size_mm[2]
+                && phantom.depth_below_top_mm(&face) >= -options.contact_tolerance_mm;
+            coupled.then_some(face)
+        })
+        .collect()
+}
+
+/// The ground truth of the lumen in the frame [`render_bmode`] gives for the same pose: 255 where the
+/// pixel's object-frame point (sampled as `render_bmode` samples it, in coupled columns only) lies
+/// inside the block and inside a vessel's lumen, 0 elsewhere.
+pub fn render_lumen_mask(
+    phantom: &SimPhantom,
+    object_from_probe: &Isometry3<f64>,
+    geometry: &BmodeGeometry,
+    options: &UltrasoundOptions,
+) -> GrayImage {
+    let columns = geometry.columns as usize;
+    let rows = geometry.rows as usize;
+    let beam = object_from_probe.rotation * Vector3::z();
+    let faces = coupled_faces(phantom, object_from_probe, geometry, options);
+    let mut pixels = vec![0u8; columns * rows];
+    if !faces.iter().all(Option::is_none) {
+        pixels
+            .par_chunks_mut(columns)
+            .enumerate()
+            .for_each(|(row, line)| {
+                let depth_mm = geometry.pixel_mm * (row as f64 + 0.5);
+                for (column, pixel) in line.iter_mut().enumerate() {
+                    let Some(face) = faces[column] else { continue };
+                    let p = face + beam * depth_mm;
+                    let in_lumen = phantom.contains(&p)
+                        && phantom
+                            .vessels
+                            .iter()
+                            .any(|vessel| vessel.distance_mm(&p) < vessel.radius_mm);
+                    if in_lumen {
+                        *pixel = 255;
+                    }
+                }
+            });
+    }
+    GrayImage::new(geometry.columns, geometry.rows, pixels).expect("columns * rows pixels")
+}
+
 /// One B-mode frame of `phantom` seen by a probe at `object_from_probe`.
 pub fn render_bmode(
     phantom: &SimPhantom,
@@ -117,15 +174,7 @@ pub fn render_bmode(
     let columns = geometry.columns as usize;
     let rows = geometry.rows as usize;
     let beam = object_from_probe.rotation * Vector3::z();
-    let faces: Vec<Option<Point3<f64>>> = (0..columns)
-        .map(|c| {
-            let face = object_from_probe * geometry.probe_point(c as f64, -0.5);
-            let coupled = phantom.over_footprint(&face)
-                && face.z >= -phantom.shape.size_mm[2]
-                && phantom.depth_below_top_mm(&face) >= -options.contact_tolerance_mm;
-            coupled.then_some(face)
-        })
-        .collect();
+    let faces = coupled_faces(phantom, object_from_probe, geometry, options);
     let mut pixels = vec![0u8; columns * rows];
     if faces.iter().all(Option::is_none) {
         return GrayImage::new(geometry.columns, geometry.rows, pixels).expect("columns * rows pixels");
