@@ -26,8 +26,10 @@
 //! With it comes the [`GroundTruth`]: the true centre line of the drawn stroke (object and camera
 //! frames, pixels, the surface normal, whether each point is hidden), the true marker centres and
 //! the visible fraction. [`random`] draws randomised scenes (poses, curvatures, line shapes).
+//! [`bmode`] draws B-mode frames with a known lumen for the vessel segmenter's tests and benchmark.
 //! Everything is seeded (`rand_chacha`), so a seed gives the same frame on every machine.
 
+pub mod bmode;
 mod geometry;
 pub mod random;
 mod texture;
