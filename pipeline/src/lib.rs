@@ -13,6 +13,7 @@ pub mod planning;
 pub mod registration;
 #[cfg(feature = "synthetic")]
 pub mod synthetic;
+pub mod vessel;
 pub mod vision;
 
 pub use camera::{CameraIntrinsics, DistortionModel};
