@@ -3,9 +3,13 @@
 
 mod sim_support;
 
-use marus_drivers::sim::Scenario;
+use marus_drivers::sim::robot::probe_pointing_down;
 use marus_drivers::sim::scenario::MotionSpec;
+use marus_drivers::sim::ultrasound::{render_bmode, render_lumen_mask};
+use marus_drivers::sim::{BmodeGeometry, Scenario, SimPhantom, UltrasoundOptions};
 use marus_drivers::{UltrasoundFrame, UltrasoundSource};
+use marus_engine::GrayImage;
+use marus_pipeline::vessel::{LumenSegmenter, SegmenterParams};
 use nalgebra::{Isometry3, Point3, Vector3, Vector4};
 use sim_support::{down_at, run_command, twin, twin_with_home};
 
@@ -192,4 +196,148 @@ fn no_signal_without_contact_and_the_calibration_spans_the_probe() {
     assert!((first.z - 0.125).abs() < 1e-12 && (last.z - 49.875).abs() < 1e-12);
     assert!(first.x == 0.0 && m.fixed_view::<3, 3>(0, 0).determinant() > 0.0);
     assert!(frame.reference_from_image.is_none());
+}
+
+/// The centre line's y and z at object x (the vessel runs along x).
+fn vessel_yz_at(centerline: &[Point3<f64>], x: f64) -> (f64, f64) {
+    for w in centerline.windows(2) {
+        if (w[0].x..=w[1].x).contains(&x) {
+            let u = (x - w[0].x) / (w[1].x - w[0].x);
+            let p = w[0] + (w[1] - w[0]) * u;
+            return (p.y, p.z);
+        }
+    }
+    panic!("x = {x} is beyond the vessel");
+}
+
+/// The unit direction of the centre line's segment at object x.
+fn vessel_direction_at(centerline: &[Point3<f64>], x: f64) -> Vector3<f64> {
+    let w = centerline
+        .windows(2)
+        .find(|w| (w[0].x..=w[1].x).contains(&x))
+        .unwrap();
+    (w[1] - w[0]).normalize()
+}
+
+/// Pixels set in both masks, and in each.
+fn overlap(a: &GrayImage, b: &GrayImage) -> (usize, usize, usize) {
+    let (mut both, mut in_a, mut in_b) = (0, 0, 0);
+    for (p, q) in a.pixels().iter().zip(b.pixels()) {
+        both += usize::from(*p == 255 && *q == 255);
+        in_a += usize::from(*p == 255);
+        in_b += usize::from(*q == 255);
+    }
+    (both, in_a, in_b)
+}
+
+fn mask_centroid_px(mask: &GrayImage) -> Option<[f64; 2]> {
+    let w = mask.width() as usize;
+    let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
+    for (i, p) in mask.pixels().iter().enumerate() {
+        if *p == 255 {
+            sx += (i % w) as f64;
+            sy += (i / w) as f64;
+            n += 1;
+        }
+    }
+    (n > 0).then(|| [sx / n as f64, sy / n as f64])
+}
+
+/// The segmenter on a sweep along the default scenario's vessel, 100 frames over 100 mm with the probe
+/// pointing down `indentation_mm` into the gel and turned `yaw_deg` about the vertical (the image
+/// plane cuts the vessel obliquely: an ellipse), against the twin's true lumen: per-frame Dice, the
+/// centroid error (mm) of the frames with a lumen, and the uncoupled columns seen.
+fn sweep_along_the_vessel(
+    top_radius_mm: f64,
+    indentation_mm: f64,
+    yaw_deg: f64,
+) -> (Vec<f64>, Vec<f64>, usize) {
+    let mut scenario = Scenario::default();
+    scenario.phantom.top_radius_mm = top_radius_mm;
+    let phantom = SimPhantom::from_scenario(&scenario);
+    let options = UltrasoundOptions::default();
+    let geometry = BmodeGeometry::new(&options, scenario.sweep.image_depth_mm);
+    let pixel_mm = geometry.pixel_mm;
+    let mut segmenter = LumenSegmenter::new(SegmenterParams::default(), [pixel_mm, pixel_mm]).unwrap();
+    let centerline = &phantom.vessels[0].centerline_mm;
+    let (mut dice, mut centre_errors_mm, mut uncoupled_columns) = (Vec::new(), Vec::new(), 0);
+    for k in 0..100 {
+        let x = -50.0 + f64::from(k);
+        let (y, _) = vessel_yz_at(centerline, x);
+        let top = phantom.top_point(nalgebra::Point2::new(x, y));
+        let yaw = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_deg.to_radians());
+        let object_from_probe = Isometry3::from_parts(
+            nalgebra::Translation3::new(x, y, top.z - indentation_mm),
+            yaw * probe_pointing_down(),
+        );
+        let frame = render_bmode(&phantom, &object_from_probe, &geometry, &options);
+        let truth = render_lumen_mask(&phantom, &object_from_probe, &geometry, &options);
+        let width = frame.width() as usize;
+        uncoupled_columns += (0..width)
+            .filter(|c| frame.pixels().iter().skip(*c).step_by(width).all(|p| *p == 0))
+            .count();
+        let found = segmenter.segment(&frame);
+        let (both, in_found, in_truth) = overlap(&found.mask, &truth);
+        // The truth itself: a plane cuts a tube of radius r in an ellipse of area pi r² / |cos a|, a the
+        // angle between the centre line and the plane's normal (the probe's x axis); near a bend of the
+        // centre line (within 5 mm) the section is the union of two such ellipses.
+        let truth_mm2 = in_truth as f64 * pixel_mm * pixel_mm;
+        let normal = object_from_probe.rotation * Vector3::x();
+        let cos_angle = vessel_direction_at(centerline, x).dot(&normal).abs();
+        let section_mm2 = std::f64::consts::PI * 9.0 / cos_angle;
+        if centerline.iter().all(|p| (p.x - x).abs() > 5.0) {
+            assert!(
+                (truth_mm2 - section_mm2).abs() < 0.02 * section_mm2,
+                "frame {k}: true lumen {truth_mm2:.2} mm² for a {section_mm2:.2} mm² section"
+            );
+        }
+        dice.push(2.0 * both as f64 / (in_found + in_truth) as f64);
+        if let (Some(c), Some(t)) = (found.centroid_px, mask_centroid_px(&truth)) {
+            centre_errors_mm.push((c[0] - t[0]).hypot(c[1] - t[1]) * pixel_mm);
+        }
+    }
+    (dice, centre_errors_mm, uncoupled_columns)
+}
+
+fn percentile(values: &[f64], fraction: f64) -> f64 {
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    sorted[((sorted.len() - 1) as f64 * fraction).round() as usize]
+}
+
+#[test]
+fn the_lumen_segmenter_finds_the_twins_vessel_along_a_sweep() {
+    // Flat top 2 mm deep (every column couples); the 90 mm cylinder top 1 mm deep, where the outer
+    // columns lose contact and give black bands at the sides; the flat top cut at 40 degrees.
+    for (top_radius_mm, indentation_mm, yaw_deg) in [(0.0, 2.0, 0.0), (90.0, 1.0, 0.0), (0.0, 2.0, 40.0)] {
+        let (dice, errors_mm, uncoupled) = sweep_along_the_vessel(top_radius_mm, indentation_mm, yaw_deg);
+        let mean = dice.iter().sum::<f64>() / dice.len() as f64;
+        let p5 = percentile(&dice, 0.05);
+        let worst = percentile(&dice, 0.0);
+        let error_p95 = percentile(&errors_mm, 0.95);
+        let error_max = percentile(&errors_mm, 1.0);
+        eprintln!(
+            "top radius {top_radius_mm} mm, {indentation_mm} mm deep, yaw {yaw_deg} deg: {} of {} frames with a lumen; \
+             Dice mean {mean:.4}, p5 {p5:.4}, min {worst:.4}; centroid error p95 {error_p95:.3} mm, \
+             max {error_max:.3} mm; {uncoupled} uncoupled columns over the sweep",
+            errors_mm.len(),
+            dice.len()
+        );
+        // The twin's lumen is anechoic (grey 0 to 7) and each pixel samples its centre point, so its
+        // edge is crisp: the bounds hold the measured Dice (0.996 to 1) with a margin, far above what
+        // real frames with partial-volume edges and lumen clutter would give.
+        assert_eq!(errors_mm.len(), dice.len(), "frames without a lumen");
+        assert!(mean >= 0.98, "mean Dice {mean:.4}");
+        assert!(p5 >= 0.95, "5th-percentile Dice {p5:.4}");
+        assert!(
+            error_max < 0.1,
+            "largest centroid error {error_max:.3} mm (0.4 pixel)"
+        );
+        if top_radius_mm > 0.0 {
+            assert!(
+                uncoupled > 0,
+                "the curved top gave no uncoupled columns to reject"
+            );
+        }
+    }
 }
