@@ -1,14 +1,17 @@
 //! Benchmarks of the vision stages on a synthetic 1280x720 Azure Kinect frame: marker detection per IR
 //! frame (target < 5 ms, so the motion monitor keeps up with 30 Hz), the vision stages of `marus plan`
 //! (markers, end markers, line, 3D lift, normals) and the whole plan including the sweep planning
-//! (target well under 100 ms), and the renderer itself.
+//! (target well under 100 ms), and the renderer itself. Also the vessel lumen segmentation of one
+//! twin-like 150x200 B-mode frame (target well under 20 ms, the frame period at 50 fps; aim < 2 ms).
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use marus_pipeline::CameraIntrinsics;
 use marus_pipeline::markers::{MarkerParams, detect_markers};
 use marus_pipeline::planning::{PlanningParams, plan_sweep};
+use marus_pipeline::synthetic::bmode::BmodeScene;
 use marus_pipeline::synthetic::random::{SceneRanges, random_sweep_scene};
 use marus_pipeline::synthetic::{Rendered, Renderer, SensorModel};
+use marus_pipeline::vessel::{LumenSegmenter, SegmenterParams};
 use marus_pipeline::vision::{VisionParams, extract_sweep_path};
 use nalgebra::Vector3;
 use rand::SeedableRng;
@@ -61,5 +64,23 @@ fn benches(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(vision, benches);
+fn lumen(c: &mut Criterion) {
+    // The twin's frame: a 3 mm vessel with its wall in speckle, the outer 20 columns uncoupled.
+    let mut scene = BmodeScene::twin_like();
+    scene.uncoupled_columns = vec![0..10, 140..150];
+    let frames: Vec<_> = (0..8).map(|seed| scene.render(seed).0).collect();
+    let mut segmenter =
+        LumenSegmenter::new(SegmenterParams::default(), [0.25, 0.25]).expect("the defaults are valid");
+    let mut next = frames.iter().cycle();
+    c.bench_function("lumen segment 150x200 B-mode", |b| {
+        b.iter(|| {
+            let frame = next.next().expect("a cycle never ends");
+            let found = segmenter.segment(frame);
+            assert!(found.area_px > 0, "the frame has a lumen");
+            found
+        });
+    });
+}
+
+criterion_group!(vision, benches, lumen);
 criterion_main!(vision);
