@@ -2,7 +2,7 @@
 # Builds the marus Python wheel (python/, maturin) and runs its pytest suite (python/tests) against
 # the installed wheel and the `marus` CLI built by cargo.
 #
-# - Installs what is missing with pip (maturin, numpy, pytest, SimpleITK, pynrrd; with
+# - Installs what is missing with pip (maturin, numpy, pytest, SimpleITK, pynrrd, vtk; with
 #   --break-system-packages where Debian's pip refuses a plain install).
 # - Builds with cargo's dev profile (dependencies at opt-level 3, marus at 1, as the workspace
 #   configures it) into the same target directory as `cargo test --workspace`, so after
@@ -27,7 +27,7 @@ step() { printf '\n==> %s\n' "$*"; }
 
 step "python tools"
 missing=()
-for package in maturin numpy pytest SimpleITK pynrrd; do
+for package in maturin numpy pytest SimpleITK pynrrd vtk; do
   module=$package
   [ "$package" = pynrrd ] && module=nrrd
   if [ "$package" = maturin ]; then

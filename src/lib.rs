@@ -13,3 +13,4 @@ pub mod live;
 pub mod report;
 pub mod runner;
 pub mod session;
+pub mod vessel;

@@ -26,6 +26,7 @@ use serde::{Deserialize, Serialize};
 use crate::controller::machine::{DeviceRole, FaultKind, FaultResponse};
 use crate::controller::{Command, Event, SweepController};
 use crate::interrupt::StopRequest;
+use crate::vessel::{LiveLabels, RunLabels};
 
 /// The devices of one sweep, one per role.
 pub struct Devices<'a> {
@@ -144,8 +145,11 @@ pub struct RunResult {
     /// controller's response, is in the controller's log).
     pub device_errors: Vec<String>,
     /// What the ultrasound source received but could not use, in words (for example IMAGEs from an
-    /// unexpected device name), as it said at the end of the run.
+    /// unexpected device name), as it said at the end of the run; and a label volume given up.
     pub device_warnings: Vec<String>,
+    /// The vessel's label volume on the live volume's grid, with each frame's mask (see
+    /// [`crate::vessel`]); `None` when nothing was compounded.
+    pub labels: Option<RunLabels>,
 }
 
 impl RunResult {
@@ -299,19 +303,23 @@ pub fn run_sweep(
         .chain(time_limit_error)
         .collect();
     let mut result = live.finish(recorded_frames, device_errors)?;
-    result.device_warnings = devices
-        .ultrasound
-        .warnings()
-        .into_iter()
-        .map(|w| format!("{}: {w}", devices.ultrasound.name()))
-        .collect();
+    result.device_warnings.extend(
+        devices
+            .ultrasound
+            .warnings()
+            .into_iter()
+            .map(|w| format!("{}: {w}", devices.ultrasound.name())),
+    );
     Ok(result)
 }
 
-/// The live compounder and what is needed to redo its work.
+/// The live compounder and what is needed to redo its work, and the vessel's label volume beside it.
 struct LiveVolume<'a> {
     options: &'a RunOptions,
     compounder: Option<Compounder>,
+    labels: Option<LiveLabels>,
+    /// Why the label volume was given up (the grey volume and the recording go on without it).
+    labels_failed: Option<String>,
     frames: Vec<TrackedFrame>,
     corrections: Vec<(SegmentId, Isometry3<f64>)>,
     seconds: f64,
@@ -322,6 +330,8 @@ impl<'a> LiveVolume<'a> {
         Self {
             options,
             compounder: None,
+            labels: None,
+            labels_failed: None,
             frames: Vec::new(),
             corrections: Vec::new(),
             seconds: 0.0,
@@ -341,10 +351,30 @@ impl<'a> LiveVolume<'a> {
             for (segment, correction) in &self.corrections {
                 compounder.set_segment_correction(*segment, *correction);
             }
+            match LiveLabels::new(
+                compounder.geometry().clone(),
+                &self.options.compound_config(),
+                self.options.compounder_options(),
+            ) {
+                Ok(mut labels) => {
+                    labels.correct(0, controller.segment_correction_of(0));
+                    for (segment, correction) in &self.corrections {
+                        labels.correct(*segment, *correction);
+                    }
+                    self.labels = Some(labels);
+                }
+                Err(e) => self.labels_failed = Some(e.to_string()),
+            }
             self.compounder = Some(compounder);
         }
         if let Some(compounder) = self.compounder.as_mut() {
             compounder.add_frame(frame)?;
+        }
+        if let Some(labels) = self.labels.as_mut()
+            && let Err(e) = labels.add(frame)
+        {
+            self.labels = None;
+            self.labels_failed = Some(e.to_string());
         }
         self.frames.push(frame.clone());
         self.seconds += started.elapsed().as_secs_f64();
@@ -356,6 +386,9 @@ impl<'a> LiveVolume<'a> {
         if let Some(compounder) = self.compounder.as_mut() {
             compounder.set_segment_correction(segment, reference_from_segment);
         }
+        if let Some(labels) = self.labels.as_mut() {
+            labels.correct(segment, reference_from_segment);
+        }
     }
 
     fn finish(mut self, recorded_frames: usize, device_errors: Vec<String>) -> Result<RunResult, RunError> {
@@ -363,6 +396,14 @@ impl<'a> LiveVolume<'a> {
         let (volume, coverage) = match self.compounder.as_mut() {
             Some(compounder) => (Some(compounder.snapshot()?), Some(compounder.accumulation()?)),
             None => (None, None),
+        };
+        let labels = match self.labels.take().map(LiveLabels::finish) {
+            Some(Ok(labels)) => Some(labels),
+            Some(Err(e)) => {
+                self.labels_failed = Some(e.to_string());
+                None
+            }
+            None => None,
         };
         self.seconds += started.elapsed().as_secs_f64();
         Ok(RunResult {
@@ -374,7 +415,12 @@ impl<'a> LiveVolume<'a> {
             compound_seconds: self.seconds,
             recorded_frames,
             device_errors,
-            device_warnings: Vec::new(),
+            device_warnings: self
+                .labels_failed
+                .map(|e| format!("the vessel's label volume was given up: {e}"))
+                .into_iter()
+                .collect(),
+            labels,
         })
     }
 }

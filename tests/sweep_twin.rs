@@ -153,7 +153,7 @@ fn sweep_with_a_translation() {
         duration_s: 2.0,
         ..MotionSpec::default()
     };
-    let (sweep, _dir) = run("translation", scenario(vec![motion]), &options());
+    let (sweep, dir) = run("translation", scenario(vec![motion]), &options());
     let report = &sweep.report;
     assert_completed_sweep(report, &sweep, 2);
     assert_eq!(report.motions.len(), 1);
@@ -170,6 +170,74 @@ fn sweep_with_a_translation() {
     // The paper's 3.1 +- 1.0 mm to beat; target under 1.5 mm on the sweep path.
     assert!(m.path_error_mm.unwrap() < 1.5, "path error {:?}", m.path_error_mm);
     assert_uncompensated_broken(report);
+    assert_vessel_model(&sweep, dir.path());
+}
+
+/// The vessel segmented in every frame and compounded (the paper's Fig. 7): the compensated label
+/// volume on the grey volume's grid, Dice >= 0.85 against the true lumen, its centre line within 0.5 mm
+/// of the truth and its radius within 0.3 mm, continuous (no step over 1.5 mm between neighbouring
+/// 1 mm sections); the uncompensated one measurably broken (Dice under 0.75, under 70 % of the
+/// compensated centre line's length); every surface file a closed manifold.
+fn assert_vessel_model(sweep: &TwinSweep, dir: &std::path::Path) {
+    let v = sweep
+        .report
+        .vessel_model
+        .as_ref()
+        .expect("the vessel was modelled");
+    eprintln!("vessel: {}", serde_json::to_string(v).unwrap());
+    assert!(
+        v.segmentation.frames >= 500 && v.segmentation.ms_per_frame < 20.0,
+        "{:?}",
+        v.segmentation
+    );
+    let compensated = v.compensated.as_ref().expect("a compensated vessel");
+    let truth = compensated.truth.expect("the twin's truth");
+    assert!(truth.dice >= 0.85, "Dice {:.3}", truth.dice);
+    assert!(
+        truth.centerline_error_mm <= 0.5,
+        "centre line {:.2} mm",
+        truth.centerline_error_mm
+    );
+    assert!(
+        truth.radius_error_mm.abs() <= 0.3,
+        "radius {:+.2} mm",
+        truth.radius_error_mm
+    );
+    assert!(
+        compensated.max_jump_mm < 1.5 && compensated.gaps == 0,
+        "{compensated:?}"
+    );
+    let uncompensated = v.uncompensated.as_ref().expect("an uncompensated vessel");
+    let broken = uncompensated.truth.expect("the twin's truth");
+    assert!(
+        broken.dice < 0.75 && uncompensated.length_mm < 0.7 * compensated.length_mm,
+        "uncompensated not broken: Dice {:.3}, {:.0} of {:.0} mm",
+        broken.dice,
+        uncompensated.length_mm,
+        compensated.length_mm
+    );
+    let grey: Volume = volume(&dir.join("volume.mha"));
+    let labels: Volume = volume(&dir.join("vessel.mha"));
+    assert_eq!(
+        labels.geometry, grey.geometry,
+        "vessel.mha and volume.mha share their grid"
+    );
+    let label_map: Volume = volume(&dir.join("vessel_label.mha"));
+    assert!(label_map.voxels.iter().all(|&v| v <= 1));
+    for name in ["vessel.mha", "vessel_uncompensated.mha"] {
+        let mesh = marus_engine::surface::isosurface(&volume(&dir.join(name)), 127.5);
+        mesh.check_closed_manifold()
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert!(mesh.enclosed_volume_mm3() > 0.0);
+    }
+    for name in [
+        "vessel.vtk",
+        "vessel.stl",
+        "vessel.json",
+        "vessel_uncompensated.json",
+    ] {
+        assert!(dir.join(name).is_file(), "{name} missing");
+    }
 }
 
 #[test]
@@ -182,13 +250,14 @@ fn sweep_with_a_rotation() {
         duration_s: 2.5,
         ..MotionSpec::default()
     };
-    let (sweep, _dir) = run("rotation", scenario(vec![motion]), &options());
+    let (sweep, dir) = run("rotation", scenario(vec![motion]), &options());
     let report = &sweep.report;
     assert_completed_sweep(report, &sweep, 2);
     let m = &report.motions[0];
     assert_eq!(m.decision, Some("resume"));
     assert!(m.path_error_mm.unwrap() < 1.5, "path error {:?}", m.path_error_mm);
     assert_uncompensated_broken(report);
+    assert_vessel_model(&sweep, dir.path());
 }
 
 #[test]

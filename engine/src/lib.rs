@@ -11,6 +11,7 @@
 //! - [`geometry`], [`volume`]: the output lattice and the voxels on it;
 //! - [`io`]: PLUS sequences and configs, MetaImage/NRRD volumes, the PLUS transform repository;
 //! - [`compare`]: overlap-aware agreement of two volumes on a common grid (MAE, RMSE, NCC, coverage);
+//! - [`surface`]: the closed isosurface mesh of a volume (a vessel's label volume), and its topology checks;
 //! - [`compound`]: the compounding engine ([`Compounder`], [`compound()`]), PLUS-exact, on the GPU
 //!   ([`gpu`], WGSL kernels of `marus-shaders`) or the CPU ([`cpu`], the kernels' rayon mirrors), with the
 //!   shared kernel structs in [`layout`] and the backend switch in [`backend`].
@@ -63,6 +64,7 @@ pub mod image;
 pub mod io;
 pub mod layout;
 pub mod spaces;
+pub mod surface;
 pub mod volume;
 
 pub use frame::{SegmentId, TrackedFrame};

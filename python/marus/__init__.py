@@ -41,10 +41,12 @@ from ._marus import (  # noqa: E402 (the environment must be set before the exte
     compare,
     compound,
     compound_plus,
+    isosurface,
     plan,
     read_sequence,
     read_volume,
     register_markers,
+    segment,
     synthetic_frame,
 )
 
@@ -65,9 +67,11 @@ __all__ = [
     "compare",
     "compound",
     "compound_plus",
+    "isosurface",
     "plan",
     "read_sequence",
     "read_volume",
     "register_markers",
+    "segment",
     "synthetic_frame",
 ]

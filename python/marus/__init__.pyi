@@ -321,6 +321,19 @@ class Calibration:
 def read_volume(path: _Path, *, as_float: bool = False) -> Volume:
     """Reads .mha/.mhd/.nrrd/.nhdr (uint8, or float64 with as_float=True)."""
 
+def segment(
+    frames: npt.NDArray[np.uint8], *, pixel_mm: tuple[float, float]
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.float64]]:
+    """The vessel lumen in each B-mode frame (uint8[n, h, w], rows = depth, in sweep order; pixel_mm =
+    (column, row) mm): masks uint8[n, h, w] (255 = lumen) and confidence float64[n] in 0-1."""
+
+def isosurface(
+    volume: Volume, *, level: float = 127.5, path: Optional[_Path] = None
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.uint32]]:
+    """The closed surface where a uint8 volume crosses level (beyond the border counts as 0): vertices
+    float64[n, 3] in reference mm and faces uint32[m, 3] wound outward; with path (.vtk, .stl, .ply)
+    also written there."""
+
 def read_sequence(
     path: _Path, *, config: Optional[_Path] = None, image_to_reference: str = "ImageToReference"
 ) -> Sweep:

@@ -8,6 +8,7 @@
 //!    compound_plus(sequence, PLUS config) -----------------------------------> Volume  (= marus compound --config)
 //!    Compounder(extent=...).add_frame / set_segment_correction / snapshot --> Volume
 //!    read_volume / Volume.write (.mha, .nrrd)          compare(a, b) -> Comparison
+//!    segment(frames) -> (masks, confidence)   isosurface(volume) -> (vertices, faces), a .vtk/.stl/.ply mesh
 //!    plan(rgb, depth, ir, intrinsics) -> Plan   register_markers -> Registration   calibrate_points -> Calibration
 //! ```
 //!
@@ -29,6 +30,7 @@ mod compounding;
 mod errors;
 mod pipeline;
 mod sweep;
+mod vessel;
 mod volume;
 
 use pyo3::prelude::*;
@@ -45,6 +47,8 @@ fn _marus(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<pipeline::PyRegistration>()?;
     m.add_class::<pipeline::Calibration>()?;
     m.add_function(wrap_pyfunction!(volume::read_volume, m)?)?;
+    m.add_function(wrap_pyfunction!(vessel::isosurface, m)?)?;
+    m.add_function(wrap_pyfunction!(vessel::segment, m)?)?;
     m.add_function(wrap_pyfunction!(sweep::read_sequence, m)?)?;
     m.add_function(wrap_pyfunction!(compounding::compound, m)?)?;
     m.add_function(wrap_pyfunction!(compounding::compound_plus, m)?)?;

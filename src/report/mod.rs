@@ -179,6 +179,8 @@ pub struct SweepReport {
     pub trajectory_error_mm: TrajectoryErrors,
     /// Paper Fig. 7.
     pub vessel_centerline_error_mm: VesselErrors,
+    /// The vessel segmented in every frame, compounded and modelled (`vessel*.mha`, `.vtk`, `.json`).
+    pub vessel_model: Option<VesselModelReport>,
     /// Compounding backend and speed.
     pub compounding: CompoundingReport,
     /// The plan.
@@ -193,6 +195,48 @@ pub struct SweepReport {
     pub device_warnings: Vec<String>,
     /// Phase changes and monitor verdicts, `[time_s, text]`.
     pub timeline: Vec<(f64, String)>,
+}
+
+/// The vessel model of one label volume, with its agreement with the twin's true vessel.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct VesselModelFigures {
+    /// Length of the centre line, mm.
+    pub length_mm: f64,
+    /// Mean radius along it, mm.
+    pub mean_radius_mm: f64,
+    /// Largest step between the centre points of neighbouring sections, mm (continuity).
+    pub max_jump_mm: f64,
+    /// Stretches without lumen between two with it.
+    pub gaps: usize,
+    /// Centre points (1 mm apart).
+    pub sections: usize,
+    /// Against the true vessel (digital twin only).
+    pub truth: Option<crate::vessel::LabelAgreement>,
+}
+
+impl VesselModelFigures {
+    /// The figures of `model`, and its agreement when there is a truth.
+    pub fn of(model: &crate::vessel::VesselModel, truth: Option<crate::vessel::LabelAgreement>) -> Self {
+        Self {
+            length_mm: model.length_mm,
+            mean_radius_mm: model.mean_radius_mm,
+            max_jump_mm: model.max_jump_mm,
+            gaps: model.gaps,
+            sections: model.centerline.len(),
+            truth,
+        }
+    }
+}
+
+/// The vessel of the sweep (see [`crate::vessel`]).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct VesselModelReport {
+    /// The per-frame segmentation.
+    pub segmentation: crate::vessel::SegmentationSummary,
+    /// From `vessel.mha` (with the segment corrections).
+    pub compensated: Option<VesselModelFigures>,
+    /// From `vessel_uncompensated.mha`.
+    pub uncompensated: Option<VesselModelFigures>,
 }
 
 fn cause_name(cause: HaltCause) -> &'static str {
@@ -394,6 +438,7 @@ pub fn build(
         motions,
         trajectory_error_mm: trajectory,
         vessel_centerline_error_mm: vessel,
+        vessel_model: None,
         compounding: CompoundingReport {
             backend: result.backend.as_ref().map_or_else(
                 || "none".to_string(),

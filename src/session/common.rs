@@ -4,6 +4,7 @@
 //! ```text
 //!   Devices --LoggingRobot/LoggingMarkers/LoggingCamera--> run_sweep --> recording.igs.mha (RecordingWriter)
 //!      |            robot.jsonl, markers.jsonl, camera/                 volume.mha, volume_uncompensated.mha
+//!      |                                                                vessel{,_uncompensated}{.mha,_label.mha,.vtk,.stl,.json}
 //!      |                                                                report.json, report.html
 //!      +--> replay.toml: a SYSTEM.toml with every role `replay` over this folder (`marus sweep --config`)
 //! ```
@@ -83,6 +84,8 @@ pub struct SweepFiles {
     pub report_html: PathBuf,
     /// The replay inputs (`robot.jsonl`, `markers.jsonl`, `camera/`, `replay.toml`), when written.
     pub replay: Option<ReplayFiles>,
+    /// The vessel's label volumes, surfaces and centre lines.
+    pub vessel: VesselFiles,
 }
 
 /// What a later `marus sweep --config DIR/replay.toml` replays.
@@ -240,6 +243,7 @@ fn write_outputs(
         .map(|(v, _)| write("volume_uncompensated.mha", v))
         .transpose()?;
     let uncompensated_ref = uncompensated.as_ref().map(|(v, c)| (v, c.as_slice()));
+    let (vessel_files, vessel_report) = write_vessel(controller, result, session)?;
     let mut sweep_report = report::build(
         controller,
         result,
@@ -248,6 +252,7 @@ fn write_outputs(
         session.run_options,
     );
     sweep_report.calibration_rms_mm = session.calibration_rms_mm;
+    sweep_report.vessel_model = vessel_report;
     let report_json = output("report.json");
     let report_html = output("report.html");
     report::write_json(&report_json, &sweep_report).map_err(output_error(&report_json))?;
@@ -269,6 +274,114 @@ fn write_outputs(
             report_json,
             report_html,
             replay: None,
+            vessel: vessel_files,
         },
+    ))
+}
+
+/// The vessel's files, compensated and not: the label volumes, the surfaces and the centre lines.
+#[derive(Debug, Clone, Default)]
+pub struct VesselFiles {
+    /// `vessel.mha` (probability 0-255), `vessel_label.mha` (0/1), `vessel.vtk`, `vessel.stl`,
+    /// `vessel.json`, and the same with `_uncompensated`, for those written.
+    pub written: Vec<PathBuf>,
+}
+
+/// Writes the vessel's files (see [`VesselFiles`]) and returns the report's figures of their models.
+fn write_vessel(
+    controller: &SweepController,
+    result: &RunResult,
+    session: &SessionRun<'_>,
+) -> Result<(VesselFiles, Option<report::VesselModelReport>), SessionError> {
+    let mut files = VesselFiles::default();
+    let Some(labels) = result.labels.as_ref() else {
+        return Ok((files, None));
+    };
+    let true_vessel = session.truth.and_then(|t| t.vessels_object().into_iter().next());
+    let mut figures = [None, None];
+    let output = |name: &str| session.out_dir.join(name);
+    // The guide of the sections: the planned probe path in the object frame at the start.
+    let guide: Vec<nalgebra::Point3<f64>> = controller
+        .log()
+        .initial_path
+        .as_ref()
+        .map(|path| {
+            path.poses()
+                .iter()
+                .map(|pose| session.object_from_base * nalgebra::Point3::from(pose.translation.vector))
+                .collect()
+        })
+        .unwrap_or_default();
+    let uncompensated_frames: Vec<marus_engine::TrackedFrame> = result
+        .frames
+        .iter()
+        .zip(&labels.masks)
+        .map(|(frame, mask)| marus_engine::TrackedFrame {
+            image: mask.clone(),
+            ..frame.clone()
+        })
+        .collect();
+    let uncompensated_labels = uncompensated_volume(
+        &uncompensated_frames,
+        &session.object_from_base,
+        session.run_options,
+    )
+    .map_err(|e| output_error(&output("vessel_uncompensated.mha"))(e))?;
+    let compensated = result.coverage.as_deref().map(|c| (&labels.volume, c));
+    let uncompensated = uncompensated_labels.as_ref().map(|(v, c)| (v, c.as_slice()));
+    for (k, (suffix, volume)) in [("", compensated), ("_uncompensated", uncompensated)]
+        .into_iter()
+        .enumerate()
+    {
+        let Some((volume, coverage)) = volume else {
+            continue;
+        };
+        let mut write = |name: String, write: &dyn Fn(&std::path::Path) -> Result<(), ErrorSource>| {
+            let path = output(&name);
+            write(&path).map_err(|source| SessionError::Output {
+                path: path.clone(),
+                source,
+            })?;
+            files.written.push(path);
+            Ok::<(), SessionError>(())
+        };
+        write(format!("vessel{suffix}.mha"), &|p| {
+            write_volume(p, volume, VolumeWriteOptions::default()).map_err(Into::into)
+        })?;
+        write(format!("vessel{suffix}_label.mha"), &|p| {
+            write_volume(
+                p,
+                &crate::vessel::thresholded(volume),
+                VolumeWriteOptions::default(),
+            )
+            .map_err(Into::into)
+        })?;
+        let mesh = marus_engine::surface::isosurface(volume, 127.5);
+        for extension in ["vtk", "stl"] {
+            write(format!("vessel{suffix}.{extension}"), &|p| {
+                marus_engine::io::write_mesh(p, &mesh, &format!("marus vessel surface{suffix}"))
+                    .map_err(Into::into)
+            })?;
+        }
+        let model = crate::vessel::vessel_model(volume, &guide, &crate::vessel::ModelSettings::default());
+        write(format!("vessel{suffix}.json"), &|p| {
+            let json = serde_json::to_string_pretty(&model).map_err(|e| Box::new(e) as ErrorSource)?;
+            std::fs::write(p, json).map_err(Into::into)
+        })?;
+        figures[k] = model.as_ref().map(|model| {
+            let truth = true_vessel.as_ref().map(|(centerline, radius)| {
+                crate::vessel::label_agreement(volume, coverage, model, centerline, *radius)
+            });
+            report::VesselModelFigures::of(model, truth)
+        });
+    }
+    let [compensated, uncompensated] = figures;
+    Ok((
+        files,
+        Some(report::VesselModelReport {
+            segmentation: labels.summary,
+            compensated,
+            uncompensated,
+        }),
     ))
 }

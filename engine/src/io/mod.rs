@@ -1,5 +1,5 @@
 //! The engine's file formats: PLUS sequence metafiles, 3D volumes (MetaImage, NRRD), PLUS XML
-//! configurations, and PLUS's transform repository.
+//! configurations, PLUS's transform repository, and surface meshes (VTK, STL, PLY).
 //!
 //! ```text
 //!  SpinePhantomFreehand.igs.mha --read_sequence--> Sequence (frames: u8 MF images + named transforms)
@@ -22,6 +22,7 @@
 //!   [`ConfigTransform`]s and [`PlusReconstructionConfig`] (all of `vtkIGSIOVolumeReconstructor`'s keys).
 //! - [`TransformRepository`], [`TransformName`]: PLUS's transform graph (`AToB` is marus `b_from_a`).
 //! - [`frames_from_sequence`] -> [`TrackedFrame`](crate::TrackedFrame)s for the compounding engine.
+//! - [`write_mesh`]: a [`Mesh`](crate::surface::Mesh) as `.vtk`, `.stl` or `.ply`.
 //! - Errors: one [`IoError`] naming the file and the problem; [`ReadLimits`] caps every allocation
 //!   that a header could ask for, and every length is checked against the file before allocating.
 //!
@@ -45,6 +46,7 @@
 mod element;
 mod error;
 mod frames;
+mod mesh_files;
 mod metaio;
 mod nrrd;
 mod orientation;
@@ -57,6 +59,7 @@ mod volume_files;
 pub use element::{ElementType, PixelConversion};
 pub use error::IoError;
 pub use frames::{frames_from_sequence, repository_from_config};
+pub use mesh_files::{MeshFormat, write_mesh};
 pub use nrrd::parse_nrrd_sequence_from_bytes;
 pub use orientation::{UsImageOrientation, UsImageType};
 pub use plus_config::{

@@ -194,7 +194,11 @@ mod tests {
             lumen < 5.0 && tissue > 90.0,
             "lumen {lumen:.1}, tissue {tissue:.1}"
         );
-        let truth_area = truth.pixels().iter().map(|p| usize::from(*p == 255)).sum::<usize>() as f64;
+        let truth_area = truth
+            .pixels()
+            .iter()
+            .map(|p| usize::from(*p == 255))
+            .sum::<usize>() as f64;
         let disc_area = std::f64::consts::PI * 12.0 * 12.0;
         assert!(
             (truth_area - disc_area).abs() < 0.03 * disc_area,

@@ -326,7 +326,12 @@ mod tests {
             assert!(found.confidence > 0.5, "confidence {}", found.confidence);
             assert_eq!(
                 found.area_px,
-                found.mask.pixels().iter().map(|p| usize::from(*p == 255)).sum::<usize>()
+                found
+                    .mask
+                    .pixels()
+                    .iter()
+                    .map(|p| usize::from(*p == 255))
+                    .sum::<usize>()
             );
         }
         assert!(worst_dice >= 0.95, "worst Dice {worst_dice:.4}");
