@@ -44,8 +44,9 @@ pub struct SweepArgs {
     /// (docs/SYSTEM.example.toml); a sweep folder's `replay.toml` re-runs that sweep offline.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Output folder (`volume.mha`, `volume_uncompensated.mha`, `recording.igs.mha`, `report.json`,
-    /// `report.html`, and the replay inputs `robot.jsonl`, `markers.jsonl`, `camera/`, `replay.toml`).
+    /// Output folder (`volume.mha`, `volume_uncompensated.mha`, `recording.igs.mha`, the vessel's
+    /// `vessel*.mha`, `.vtk`, `.stl`, `.json`, `report.json`, `report.html`, and the replay inputs
+    /// `robot.jsonl`, `markers.jsonl`, `camera/`, `replay.toml`).
     #[arg(long)]
     pub output: PathBuf,
     /// Shared options.
@@ -56,8 +57,8 @@ pub struct SweepArgs {
 /// `marus demo --output DIR`
 #[derive(clap::Args, Debug)]
 pub struct DemoArgs {
-    /// Output folder (`volume.mha`, `volume_uncompensated.mha`, `recording.igs.mha`, `report.json`,
-    /// `report.html`, and the replay inputs).
+    /// Output folder (`volume.mha`, `volume_uncompensated.mha`, `recording.igs.mha`, the vessel's
+    /// `vessel*` files, `report.json`, `report.html`, and the replay inputs).
     #[arg(long, default_value = "marus-demo")]
     pub output: PathBuf,
     /// Shared options.
@@ -251,6 +252,30 @@ fn print_summary(
         fmt(v.compensated),
         fmt(v.uncompensated)
     );
+    if let Some(model) = &report.vessel_model {
+        let figures = |f: Option<&marus::report::VesselModelFigures>| {
+            f.map_or_else(
+                || "-".to_string(),
+                |f| {
+                    let truth = f.truth.map_or_else(String::new, |t| {
+                        format!(
+                            ", Dice {:.2}, centre line {:.2} mm",
+                            t.dice, t.centerline_error_mm
+                        )
+                    });
+                    format!(
+                        "{:.0} mm long, radius {:.2} mm{truth}",
+                        f.length_mm, f.mean_radius_mm
+                    )
+                },
+            )
+        };
+        println!(
+            "  vessel model: compensated {}; uncompensated {}",
+            figures(model.compensated.as_ref()),
+            figures(model.uncompensated.as_ref())
+        );
+    }
     println!(
         "  compounding: {} on {}, {:.0} frames/s",
         report.compounding.backend, report.compounding.adapter, report.compounding.frames_per_s
@@ -258,6 +283,7 @@ fn print_summary(
     let written: Vec<String> = [&files.volume, &files.volume_uncompensated, &files.recording]
         .into_iter()
         .flatten()
+        .chain(files.vessel.written.iter())
         .chain([&files.report_json, &files.report_html])
         .chain(
             files
