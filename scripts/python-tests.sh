@@ -30,6 +30,7 @@ missing=()
 for package in maturin numpy pytest SimpleITK pynrrd vtk; do
   module=$package
   [ "$package" = pynrrd ] && module=nrrd
+  [ "$package" = vtk ] && module=vtkmodules.vtkIOLegacy
   if [ "$package" = maturin ]; then
     "$PY" -m maturin --version >/dev/null 2>&1 || command -v maturin >/dev/null 2>&1 || missing+=("$package")
   else

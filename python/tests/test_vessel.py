@@ -4,7 +4,12 @@ every point and triangle, no boundary and no non-manifold edge."""
 
 import numpy as np
 import pytest
-import vtk  # scripts/python-tests.sh installs it
+
+# VTK's readers and filters only (the `vtk` wheel, installed by scripts/python-tests.sh); its rendering
+# modules, which need libGL, are not loaded.
+from vtkmodules.vtkFiltersCore import vtkFeatureEdges
+from vtkmodules.vtkIOGeometry import vtkSTLReader
+from vtkmodules.vtkIOLegacy import vtkPolyDataReader
 
 import marus
 
@@ -40,7 +45,7 @@ def test_isosurface_of_a_tube_is_closed_outward_and_of_its_volume():
 
 
 def feature_edges(polydata):
-    edges = vtk.vtkFeatureEdges()
+    edges = vtkFeatureEdges()
     edges.SetInputData(polydata)
     edges.BoundaryEdgesOn()
     edges.NonManifoldEdgesOn()
@@ -54,7 +59,7 @@ def feature_edges(polydata):
 def test_mesh_files_open_in_vtk_with_every_triangle_and_no_open_edge(tmp_path, suffix):
     path = tmp_path / f"tube{suffix}"
     vertices, faces = marus.isosurface(tube_volume(), path=path)
-    reader = vtk.vtkPolyDataReader() if suffix == ".vtk" else vtk.vtkSTLReader()
+    reader = vtkPolyDataReader() if suffix == ".vtk" else vtkSTLReader()
     reader.SetFileName(str(path))
     reader.Update()
     polydata = reader.GetOutput()
