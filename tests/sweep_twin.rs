@@ -238,6 +238,10 @@ fn assert_vessel_model(sweep: &TwinSweep, dir: &std::path::Path) {
     ] {
         assert!(dir.join(name).is_file(), "{name} missing");
     }
+    let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
+    for plot in ["Vessel centre lines seen from above", "Radius along the vessel"] {
+        assert!(html.contains(plot), "report.html lacks the plot {plot:?}");
+    }
 }
 
 #[test]

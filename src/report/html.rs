@@ -248,6 +248,77 @@ fn volume_view(volume: &Volume, view: View, width: u32) -> Result<String, String
     png_data_uri(|out| resized.write_to(out, image::ImageFormat::Png))
 }
 
+/// One cell of the vessel table, from a label volume's figures.
+type FigureCell = dyn Fn(&super::VesselModelFigures) -> String;
+
+/// The vessel segmented and compounded (`vessel*.mha`, `.vtk`, `.json`): its figures, the centre lines
+/// seen from above and the radius along them, compensated and not.
+fn vessel_section(html: &mut String, model: &super::VesselModelReport) {
+    let s = &model.segmentation;
+    let _ = write!(
+        html,
+        "<h2>The vessel (paper Fig. 7)</h2><p>Lumen segmented in {} of {} compounded frames (mean confidence {:.2}, {:.2} ms a frame), compounded into <code>vessel.mha</code> and <code>vessel_uncompensated.mha</code>; surfaces <code>vessel.vtk</code> / <code>.stl</code>, centre lines <code>vessel.json</code>.</p>",
+        s.frames_with_lumen, s.frames, s.mean_confidence, s.ms_per_frame
+    );
+    html.push_str("<table><tr><th></th><th>compensated</th><th>uncompensated</th></tr>");
+    let both = [model.compensated.as_ref(), model.uncompensated.as_ref()];
+    let rows: [(&str, &FigureCell); 7] = [
+        ("length", &|f| format!("{:.0} mm", f.length_mm)),
+        ("mean radius", &|f| format!("{:.2} mm", f.mean_radius_mm)),
+        ("largest step between sections", &|f| {
+            format!("{:.2} mm", f.max_jump_mm)
+        }),
+        ("stretches without lumen", &|f| f.gaps.to_string()),
+        ("Dice vs the true lumen", &|f| {
+            f.truth.map_or("-".into(), |t| format!("{:.3}", t.dice))
+        }),
+        ("centre-line error (max)", &|f| {
+            f.truth.map_or("-".into(), |t| {
+                format!(
+                    "{:.2} mm ({:.2})",
+                    t.centerline_error_mm, t.max_centerline_error_mm
+                )
+            })
+        }),
+        ("radius error", &|f| {
+            f.truth
+                .map_or("-".into(), |t| format!("{:+.2} mm", t.radius_error_mm))
+        }),
+    ];
+    for (name, value) in rows {
+        let _ = write!(html, "<tr><th>{name}</th>");
+        for figures in both {
+            let _ = write!(html, "<td>{}</td>", figures.map_or("-".into(), value));
+        }
+        html.push_str("</tr>");
+    }
+    html.push_str("</table><div class=\"row\">");
+    let series = |pick: &dyn Fn(&crate::vessel::CenterlinePoint) -> (f64, f64)| -> Vec<Series<'static>> {
+        [
+            ("compensated", "#1f77b4", both[0]),
+            ("uncompensated", "#d62728", both[1]),
+        ]
+        .into_iter()
+        .filter_map(|(label, colour, f)| f.map(|f| (label, colour, f.centerline.iter().map(pick).collect())))
+        .collect()
+    };
+    html.push_str(&svg_plot(
+        "Vessel centre lines seen from above (object frame)",
+        "x (mm)",
+        "y (mm)",
+        &series(&|p| (p.point_mm[0], p.point_mm[1])),
+        true,
+    ));
+    html.push_str(&svg_plot(
+        "Radius along the vessel",
+        "arc length (mm)",
+        "radius (mm)",
+        &series(&|p| (p.s_mm, p.radius_mm)),
+        false,
+    ));
+    html.push_str("</div>");
+}
+
 /// Writes `report.html`.
 pub fn write(
     path: &Path,
@@ -440,6 +511,9 @@ pub fn write(
         html.push_str("</tr>");
     }
     html.push_str("</table>");
+    if let Some(model) = &report.vessel_model {
+        vessel_section(&mut html, model);
+    }
     let _ = write!(
         html,
         "<h2>Compounding</h2><p>{} on {} &middot; {:.0} frames/s &middot; {} at {} mm</p>",

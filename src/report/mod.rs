@@ -212,6 +212,9 @@ pub struct VesselModelFigures {
     pub sections: usize,
     /// Against the true vessel (digital twin only).
     pub truth: Option<crate::vessel::LabelAgreement>,
+    /// The centre points, for the report's plots (in `vessel.json`, not repeated in `report.json`).
+    #[serde(skip)]
+    pub centerline: Vec<crate::vessel::CenterlinePoint>,
 }
 
 impl VesselModelFigures {
@@ -224,6 +227,7 @@ impl VesselModelFigures {
             gaps: model.gaps,
             sections: model.centerline.len(),
             truth,
+            centerline: model.centerline.clone(),
         }
     }
 }
