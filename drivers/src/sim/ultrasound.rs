@@ -127,14 +127,16 @@ fn coupled_faces(
         .collect()
 }
 
-/// The ground truth of the lumen in the frame [`render_bmode`] gives for the same pose: 255 where the
-/// pixel's object-frame point (sampled as `render_bmode` samples it, in coupled columns only) lies
-/// inside the block and inside a vessel's lumen, 0 elsewhere.
-pub fn render_lumen_mask(
+/// A frame whose pixel in a coupled column is `value(object-frame point, depth mm)`, the point being
+/// the column's face point moved `depth` along the beam; pixels of uncoupled columns are 0. The one
+/// sampling of the frame that [`render_bmode`] and [`render_lumen_mask`] share, so that the mask is
+/// the truth of exactly the pixels the B-mode image shows.
+fn sample_frame(
     phantom: &SimPhantom,
     object_from_probe: &Isometry3<f64>,
     geometry: &BmodeGeometry,
     options: &UltrasoundOptions,
+    value: impl Fn(&Point3<f64>, f64) -> u8 + Sync,
 ) -> GrayImage {
     let columns = geometry.columns as usize;
     let rows = geometry.rows as usize;
@@ -148,20 +150,32 @@ pub fn render_lumen_mask(
             .for_each(|(row, line)| {
                 let depth_mm = geometry.pixel_mm * (row as f64 + 0.5);
                 for (column, pixel) in line.iter_mut().enumerate() {
-                    let Some(face) = faces[column] else { continue };
-                    let p = face + beam * depth_mm;
-                    let in_lumen = phantom.contains(&p)
-                        && phantom
-                            .vessels
-                            .iter()
-                            .any(|vessel| vessel.distance_mm(&p) < vessel.radius_mm);
-                    if in_lumen {
-                        *pixel = 255;
+                    if let Some(face) = faces[column] {
+                        *pixel = value(&(face + beam * depth_mm), depth_mm);
                     }
                 }
             });
     }
     GrayImage::new(geometry.columns, geometry.rows, pixels).expect("columns * rows pixels")
+}
+
+/// The ground truth of the lumen in the frame [`render_bmode`] gives for the same pose: 255 where the
+/// pixel's object-frame point (sampled as `render_bmode` samples it, in coupled columns only) lies
+/// inside the block and inside a vessel's lumen, 0 elsewhere.
+pub fn render_lumen_mask(
+    phantom: &SimPhantom,
+    object_from_probe: &Isometry3<f64>,
+    geometry: &BmodeGeometry,
+    options: &UltrasoundOptions,
+) -> GrayImage {
+    sample_frame(phantom, object_from_probe, geometry, options, |p, _| {
+        let in_lumen = phantom.contains(p)
+            && phantom
+                .vessels
+                .iter()
+                .any(|vessel| vessel.distance_mm(p) < vessel.radius_mm);
+        if in_lumen { 255 } else { 0 }
+    })
 }
 
 /// One B-mode frame of `phantom` seen by a probe at `object_from_probe`.
@@ -171,34 +185,16 @@ pub fn render_bmode(
     geometry: &BmodeGeometry,
     options: &UltrasoundOptions,
 ) -> GrayImage {
-    let columns = geometry.columns as usize;
-    let rows = geometry.rows as usize;
-    let beam = object_from_probe.rotation * Vector3::z();
-    let faces = coupled_faces(phantom, object_from_probe, geometry, options);
-    let mut pixels = vec![0u8; columns * rows];
-    if faces.iter().all(Option::is_none) {
-        return GrayImage::new(geometry.columns, geometry.rows, pixels).expect("columns * rows pixels");
-    }
     let db_per_mm = options.attenuation_db_per_cm / 10.0;
     let scale = 255.0 / options.dynamic_range_db;
     let floor_db = options.white_level_db - options.dynamic_range_db;
-    pixels
-        .par_chunks_mut(columns)
-        .enumerate()
-        .for_each(|(row, line)| {
-            let depth_mm = geometry.pixel_mm * (row as f64 + 0.5);
-            let attenuation_db = db_per_mm * depth_mm;
-            for (column, pixel) in line.iter_mut().enumerate() {
-                let Some(face) = faces[column] else { continue };
-                let p = face + beam * depth_mm;
-                let echo = phantom.echogenicity(&p);
-                if echo <= 0.0 {
-                    continue;
-                }
-                let amplitude = echo * phantom.speckle(&p);
-                let level_db = 20.0 * amplitude.max(1e-6).log10() - attenuation_db;
-                *pixel = ((level_db - floor_db) * scale).round().clamp(0.0, 255.0) as u8;
-            }
-        });
-    GrayImage::new(geometry.columns, geometry.rows, pixels).expect("columns * rows pixels")
+    sample_frame(phantom, object_from_probe, geometry, options, |p, depth_mm| {
+        let echo = phantom.echogenicity(p);
+        if echo <= 0.0 {
+            return 0;
+        }
+        let amplitude = echo * phantom.speckle(p);
+        let level_db = 20.0 * amplitude.max(1e-6).log10() - db_per_mm * depth_mm;
+        ((level_db - floor_db) * scale).round().clamp(0.0, 255.0) as u8
+    })
 }
