@@ -91,7 +91,7 @@ fn frames_between_a_motions_onset_and_its_detection_are_recorded_but_not_compoun
         .run_until(start_s + 2.0, |r| *r.phase() == Phase::Halted(HaltCause::Motion))
         .expect("halted");
     rig.run_for(config.holdback_s + 0.1);
-    let record = rig.controller.log().motions.last().expect("a record").clone();
+    let record = rig.last_halt();
     assert!(record.onset_s < halt_s);
     let recorded = rig.recorded();
     let moving: Vec<_> = recorded

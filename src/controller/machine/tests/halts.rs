@@ -57,13 +57,7 @@ fn a_motion_of_an_end_marker_halts_the_sweep_and_stops_the_robot() {
         (0.33..=0.45).contains(&latency),
         "detected {latency:.3} s after the motion began"
     );
-    let record = rig
-        .controller
-        .log()
-        .motions
-        .last()
-        .expect("a motion record")
-        .clone();
+    let record = rig.last_halt();
     assert_eq!(record.cause, HaltCause::Motion);
     // The onset is the last set whose mean was within 2 mm of the reference.
     let onset_late = record.onset_s - start_s;
@@ -135,13 +129,7 @@ fn a_still_object_after_a_motion_is_re_registered_and_the_sweep_resumes_before_t
         "re-registered {waited:.2} s after the motion ended"
     );
 
-    let record = rig
-        .controller
-        .log()
-        .motions
-        .last()
-        .expect("a motion record")
-        .clone();
+    let record = rig.last_halt();
     assert_eq!(record.decision, Some(Decision::Resume));
     let e_mc = record.e_mc_mm.expect("an e_mc");
     assert!(e_mc < 0.5, "exact markers fit to {e_mc:.3} mm");
@@ -248,7 +236,7 @@ fn markers_hidden_for_the_monitors_timeout_halt_the_sweep_and_their_return_resum
             *r.phase() == Phase::Halted(HaltCause::MarkersLost)
         })
         .expect("halted");
-    let record = rig.controller.log().motions.last().expect("a record").clone();
+    let record = rig.last_halt();
     let unseen = halt_s - record.onset_s;
     assert!(
         (0.5..=0.5 + 1.0 / MARKER_RATE_HZ + DT_S).contains(&unseen),
@@ -302,7 +290,7 @@ fn a_silent_camera_halts_the_sweep_once_every_marker_is_unseen_for_the_monitors_
             *r.phase() == Phase::Halted(HaltCause::MarkersLost)
         })
         .expect("halted");
-    let record = rig.controller.log().motions.last().expect("a record").clone();
+    let record = rig.last_halt();
     // Past camera_timeout_s the controller tells the monitor of empty sets; it gives up on a marker
     // after 0.5 s.
     let unseen = halt_s - record.onset_s;
@@ -330,7 +318,7 @@ fn markers_out_of_view_for_the_blind_timeout_abort_the_halted_sweep() {
             *r.phase() == Phase::Aborted
         })
         .expect("aborted");
-    let since = rig.controller.log().motions.last().expect("a record").onset_s;
+    let since = rig.last_halt().onset_s;
     let blind = aborted_s - since;
     assert!(
         (config.blind_abort_s..=config.blind_abort_s + DT_S + 1e-9).contains(&blind),
@@ -423,7 +411,7 @@ fn a_re_registration_that_finds_the_markers_deformed_aborts() {
     let aborted_s = rig
         .run_until(start_s + 10.0, |r| *r.phase() == Phase::Aborted)
         .expect("aborted");
-    let record = rig.controller.log().motions.last().expect("a record").clone();
+    let record = rig.last_halt();
     assert_eq!(record.cause, HaltCause::Motion);
     assert_eq!(record.decision, Some(Decision::Abort));
     let reason = rig.abort_reason();
@@ -493,13 +481,7 @@ fn a_silent_ultrasound_stream_halts_the_sweep_and_its_return_re_approaches_in_th
     assert_halted_still(&rig, halted_s, halted_s + 1.0);
     rig.run_for(1.0);
     assert_eq!(*rig.phase(), Phase::Halted(HaltCause::UltrasoundSilent));
-    let breakpoint = rig
-        .controller
-        .log()
-        .motions
-        .last()
-        .expect("a halt record")
-        .breakpoint_mm;
+    let breakpoint = rig.last_halt().breakpoint_mm;
     rig.ultrasound_online = true;
     let back_s = rig.now_s();
     let resumed_s = rig

@@ -20,7 +20,7 @@ use marus_engine::GrayImage;
 use marus_pipeline::CameraIntrinsics;
 use nalgebra::{Isometry3, Matrix4, Point3, Translation3, UnitQuaternion, Vector3};
 
-use super::super::{Command, Event, Phase, SweepController};
+use super::super::{Command, Event, MotionRecord, Phase, SweepController};
 use crate::controller::ControllerConfig;
 
 /// The script's step: a tick, a robot state (100 Hz), and marker sets and B-mode frames when due.
@@ -411,6 +411,16 @@ impl Rig {
                 _ => None,
             })
             .collect()
+    }
+
+    /// The newest halt the controller recorded (a motion, markers lost, a silent robot or stream).
+    pub fn last_halt(&self) -> MotionRecord {
+        self.controller
+            .log()
+            .motions
+            .last()
+            .expect("a halt record")
+            .clone()
     }
 
     /// The reason the sweep was aborted (empty when it was not).
