@@ -132,12 +132,9 @@ impl LiveLabels {
             })?,
         };
         self.seconds += started.elapsed().as_secs_f64();
-        let masked = TrackedFrame {
-            image: mask.clone(),
-            ..frame.clone()
-        };
+        let masked = frame.with_image(mask);
         self.compounder.add_frame(&masked)?;
-        self.masks.push(mask);
+        self.masks.push(masked.image);
         Ok(())
     }
 
@@ -333,15 +330,15 @@ fn resample(line: &[Point3<f64>], step: f64) -> Vec<(Point3<f64>, Vector3<f64>)>
     out
 }
 
-/// Sections every `step_mm` along `line`, where they hold lumen, with their index along it.
-fn sections_along(labels: &Volume, line: &[Point3<f64>], step_mm: f64, disc: &Disc) -> Vec<(usize, Section)> {
+/// Sections every `step_mm` along `line`, where they hold lumen.
+fn sections_along(labels: &Volume, line: &[Point3<f64>], step_mm: f64, disc: &Disc) -> Vec<Section> {
     let mut found = Vec::new();
     let mut near: Option<Point3<f64>> = None;
-    for (index, (centre, tangent)) in resample(line, step_mm).into_iter().enumerate() {
+    for (centre, tangent) in resample(line, step_mm) {
         let look_near = near.unwrap_or(centre);
         if let Some(s) = section(labels, &centre, &tangent, &look_near, disc) {
             near = Some(s.centroid);
-            found.push((index, s));
+            found.push(s);
         }
     }
     found
@@ -373,7 +370,7 @@ pub fn vessel_model(labels: &Volume, guide: &[Point3<f64>], settings: &ModelSett
     };
     let first: Vec<Point3<f64>> = sections_along(labels, guide, settings.step_mm, &search)
         .into_iter()
-        .map(|(_, s)| s.centroid)
+        .map(|s| s.centroid)
         .collect();
     if first.len() < 2 {
         return None;

@@ -37,6 +37,19 @@ impl TrackedFrame {
         }
     }
 
+    /// The same pose, time and bookkeeping with another image of the same size (for example the frame's
+    /// segmentation mask, compounded like the frame), without copying this frame's pixels.
+    #[must_use]
+    pub fn with_image(&self, image: GrayImage) -> Self {
+        Self {
+            image,
+            reference_from_image: self.reference_from_image,
+            timestamp_s: self.timestamp_s,
+            valid: self.valid,
+            segment: self.segment,
+        }
+    }
+
     /// Whether the pose is usable: finite, affine (last row 0 0 0 1) and invertible.
     pub fn pose_is_usable(&self) -> bool {
         pose_is_usable(&self.reference_from_image)

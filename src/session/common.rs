@@ -316,10 +316,7 @@ fn write_vessel(
         .frames
         .iter()
         .zip(&labels.masks)
-        .map(|(frame, mask)| marus_engine::TrackedFrame {
-            image: mask.clone(),
-            ..frame.clone()
-        })
+        .map(|(frame, mask)| frame.with_image(mask.clone()))
         .collect();
     let uncompensated_labels = uncompensated_volume(
         &uncompensated_frames,
@@ -336,9 +333,9 @@ fn write_vessel(
         let Some((volume, coverage)) = volume else {
             continue;
         };
-        let mut write = |name: String, write: &dyn Fn(&std::path::Path) -> Result<(), ErrorSource>| {
+        let mut write = |name: String, make: &dyn Fn(&std::path::Path) -> Result<(), ErrorSource>| {
             let path = output(&name);
-            write(&path).map_err(|source| SessionError::Output {
+            make(&path).map_err(|source| SessionError::Output {
                 path: path.clone(),
                 source,
             })?;

@@ -97,10 +97,8 @@ pub fn short_scenario() -> Scenario {
     scenario.motions = vec![MotionSpec {
         at_progress: 0.5,
         translate_mm: [0.0, 30.0, 0.0],
-        rotate_axis: [0.0, 0.0, 1.0],
-        rotate_deg: 0.0,
-        about_mm: [0.0, 0.0, 0.0],
         duration_s: 1.0,
+        ..MotionSpec::default()
     }];
     scenario
 }
