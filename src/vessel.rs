@@ -18,7 +18,10 @@
 //! vessel crossing the disc is left out). The second pass cuts perpendicular to the vessel itself, so an
 //! oblique vessel's elliptic section does not inflate its radius.
 
-use marus_engine::compound::{Accumulation, CompoundConfig, CompoundError, Compounder, CompounderOptions};
+use marus_engine::compound::{
+    Accumulation, CompoundConfig, CompoundError, CompoundJob, Compounder, CompounderOptions, Compounding,
+    GeometrySpec, compound_job,
+};
 use marus_engine::{GrayImage, SegmentId, TrackedFrame, Volume, VolumeGeometry};
 use marus_pipeline::vessel::{LumenSegmenter, SegmenterParams};
 use nalgebra::{Isometry3, Point3, Vector3};
@@ -26,21 +29,87 @@ use serde::Serialize;
 
 use crate::report::metrics::sample;
 
-/// The label volume compounded live next to the grey one: the same frames, poses, corrections and grid.
-pub struct LiveLabels {
+/// Segments frames one after the other, as they arrive: the segmenter is made for the first frame's
+/// pixel size and forgets the previous lumen where a new segment of the sweep starts (after a halt the
+/// vessel is elsewhere in the image). Counts what it found and the time it took.
+pub struct FrameLabeller {
+    params: SegmenterParams,
     segmenter: Option<LumenSegmenter>,
-    compounder: Compounder,
     segment: Option<SegmentId>,
-    masks: Vec<GrayImage>,
+    frames: usize,
     confidence_sum: f64,
     lumen_frames: usize,
     seconds: f64,
 }
 
-/// What the live segmentation saw.
+impl FrameLabeller {
+    /// A labeller with the classical segmenter's `params`.
+    pub fn new(params: SegmenterParams) -> Self {
+        Self {
+            params,
+            segmenter: None,
+            segment: None,
+            frames: 0,
+            confidence_sum: 0.0,
+            lumen_frames: 0,
+            seconds: 0.0,
+        }
+    }
+
+    /// The lumen mask of `frame` (255 = lumen, same size as its image). An invalid frame, or one whose
+    /// pose gives no pixel size, gets an empty mask and is not counted.
+    pub fn label(&mut self, frame: &TrackedFrame) -> Result<GrayImage, CompoundError> {
+        let started = std::time::Instant::now();
+        if self.segment != Some(frame.segment) {
+            self.segment = Some(frame.segment);
+            if let Some(s) = self.segmenter.as_mut() {
+                s.reset();
+            }
+        }
+        if self.segmenter.is_none() && frame.valid {
+            // A frame the compounder would refuse gives no segmenter: it gets an empty mask.
+            self.segmenter = LumenSegmenter::new(self.params.clone(), pixel_mm(frame)).ok();
+        }
+        let mask = match self.segmenter.as_mut() {
+            Some(s) if frame.valid => {
+                let found = s.segment(&frame.image);
+                self.frames += 1;
+                self.confidence_sum += found.confidence;
+                if found.area_px > 0 {
+                    self.lumen_frames += 1;
+                }
+                found.mask
+            }
+            _ => GrayImage::filled(frame.image.width(), frame.image.height(), 0)
+                .map_err(|source| CompoundError::BadFrame { index: 0, source })?,
+        };
+        self.seconds += started.elapsed().as_secs_f64();
+        Ok(mask)
+    }
+
+    /// What the segmentation saw so far.
+    pub fn summary(&self) -> SegmentationSummary {
+        let n = self.frames.max(1) as f64;
+        SegmentationSummary {
+            frames: self.frames,
+            frames_with_lumen: self.lumen_frames,
+            mean_confidence: self.confidence_sum / n,
+            ms_per_frame: self.seconds * 1e3 / n,
+        }
+    }
+}
+
+/// The label volume compounded live next to the grey one: the same frames, poses, corrections and grid.
+pub struct LiveLabels {
+    labeller: FrameLabeller,
+    compounder: Compounder,
+    masks: Vec<GrayImage>,
+}
+
+/// What the segmentation saw.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct SegmentationSummary {
-    /// Frames segmented (every compounded one).
+    /// Frames segmented (every valid one given).
     pub frames: usize,
     /// Of those, the frames where a lumen was found.
     pub frames_with_lumen: usize,
@@ -70,27 +139,29 @@ fn pixel_mm(frame: &TrackedFrame) -> [f64; 2] {
     ]
 }
 
+/// The compounding of label masks: the grey volume's method, hole filling and frame selection, MEAN in
+/// the order-free accumulation, so that a voxel holds exactly the fraction of its frames' masks that
+/// cover it (0-255).
+fn label_config(grey: &CompoundConfig) -> CompoundConfig {
+    CompoundConfig {
+        compounding: Compounding::Mean,
+        accumulation: Accumulation::OrderFree,
+        ..grey.clone()
+    }
+}
+
 impl LiveLabels {
-    /// A label volume on `geometry` (the live volume's), compounding with the grey volume's method
-    /// and `options`; MEAN in the order-free accumulation, so that a voxel holds exactly the fraction
-    /// of its frames' masks that cover it.
+    /// A label volume on `geometry` (the live volume's), compounding as [`label_config`] of the grey
+    /// volume's `config`, with `options`.
     pub fn new(
         geometry: VolumeGeometry,
         config: &CompoundConfig,
         options: CompounderOptions,
     ) -> Result<Self, CompoundError> {
-        let config = CompoundConfig {
-            accumulation: Accumulation::OrderFree,
-            ..config.clone()
-        };
         Ok(Self {
-            segmenter: None,
-            compounder: Compounder::new(geometry, config, options)?,
-            segment: None,
+            labeller: FrameLabeller::new(SegmenterParams::default()),
+            compounder: Compounder::new(geometry, label_config(config), options)?,
             masks: Vec::new(),
-            confidence_sum: 0.0,
-            lumen_frames: 0,
-            seconds: 0.0,
         })
     }
 
@@ -102,36 +173,13 @@ impl LiveLabels {
 
     /// Segments `frame` and compounds its mask.
     pub fn add(&mut self, frame: &TrackedFrame) -> Result<(), CompoundError> {
-        let started = std::time::Instant::now();
-        if self.segment != Some(frame.segment) {
-            // A new segment starts after a halt: the previous lumen says nothing about where it is now.
-            self.segment = Some(frame.segment);
-            if let Some(s) = self.segmenter.as_mut() {
-                s.reset();
-            }
-        }
-        if self.segmenter.is_none() {
-            // The default parameters are valid and a frame's pixel size is positive, so this cannot
-            // fail on a frame the compounder accepted; a frame it would refuse gets an empty mask.
-            self.segmenter = LumenSegmenter::new(SegmenterParams::default(), pixel_mm(frame)).ok();
-        }
-        let mask = match self.segmenter.as_mut() {
-            Some(s) => {
-                let found = s.segment(&frame.image);
-                self.confidence_sum += found.confidence;
-                if found.area_px > 0 {
-                    self.lumen_frames += 1;
-                }
-                found.mask
-            }
-            None => GrayImage::filled(frame.image.width(), frame.image.height(), 0).map_err(|source| {
-                CompoundError::BadFrame {
-                    index: self.masks.len(),
-                    source,
-                }
-            })?,
-        };
-        self.seconds += started.elapsed().as_secs_f64();
+        let mask = self.labeller.label(frame).map_err(|e| match e {
+            CompoundError::BadFrame { source, .. } => CompoundError::BadFrame {
+                index: self.masks.len(),
+                source,
+            },
+            other => other,
+        })?;
         let masked = frame.with_image(mask);
         self.compounder.add_frame(&masked)?;
         self.masks.push(masked.image);
@@ -140,20 +188,34 @@ impl LiveLabels {
 
     /// The label volume and the masks.
     pub fn finish(mut self) -> Result<RunLabels, CompoundError> {
-        let volume = self.compounder.snapshot()?;
-        let frames = self.masks.len();
-        let n = frames.max(1) as f64;
         Ok(RunLabels {
-            volume,
+            volume: self.compounder.snapshot()?,
             masks: self.masks,
-            summary: SegmentationSummary {
-                frames,
-                frames_with_lumen: self.lumen_frames,
-                mean_confidence: self.confidence_sum / n,
-                ms_per_frame: self.seconds * 1e3 / n,
-            },
+            summary: self.labeller.summary(),
         })
     }
+}
+
+/// The label volume of recorded `frames` whose masks are `masks` (one per frame, in order; 0-255 lumen
+/// probability), on `geometry` (the grey volume's, so the two align voxel for voxel), compounding as
+/// [`label_config`] of the grey volume's `config`. The frames' poses are used as they are: a marus
+/// recording's already carry their segment's correction.
+pub fn compound_labels(
+    frames: &[TrackedFrame],
+    masks: Vec<GrayImage>,
+    geometry: &VolumeGeometry,
+    config: &CompoundConfig,
+    options: &CompounderOptions,
+) -> Result<Volume, CompoundError> {
+    let masked: Vec<TrackedFrame> = frames
+        .iter()
+        .zip(masks)
+        .map(|(frame, mask)| frame.with_image(mask))
+        .collect();
+    let config = label_config(config);
+    let spec = GeometrySpec::Explicit(geometry.clone());
+    let job = CompoundJob::new(&config, &spec, options);
+    Ok(compound_job(&masked[..], &job, |_, _| {})?.volume)
 }
 
 /// `labels` thresholded at half (>= 128): 1 in the lumen, 0 elsewhere (a label map for 3D Slicer).

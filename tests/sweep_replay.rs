@@ -5,6 +5,10 @@
 //!
 //! The twin itself is deterministic: the same scenario and seed give the same files, byte for byte.
 //!
+//! The sweep's recording also compounds offline into the vessel: `marus compound --labels` segments its
+//! frames again and gives the label volume the sweep compounded live, on the grey volume's grid; with
+//! `--masks` it compounds masks made elsewhere.
+//!
 //! A short sweep (a 100 mm line at 20 mm/s, one 30 mm translation halfway) keeps the debug test within a
 //! couple of minutes on two cores; the compounding backend is the CPU one.
 
@@ -12,12 +16,19 @@
 
 mod support;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
 use marus::runner::RunOptions;
+use marus::session::common::ReplayFiles;
 use marus::session::twin::{TwinOptions, run_twin_sweep};
-use marus_engine::Volume;
+use marus::vessel::FrameLabeller;
 use marus_engine::compound::BackendChoice;
+use marus_engine::io::{
+    ReadLimits, Sequence, SequenceFrame, frames_from_sequence, read_sequence, write_sequence,
+};
+use marus_engine::{GrayImage, Volume};
+use marus_pipeline::vessel::SegmenterParams;
 use serde_json::Value;
 use support::{marus_command, short_scenario, temp_dir, volume, voxel_difference};
 
@@ -31,19 +42,33 @@ fn difference(a: &Volume, b: &Volume) -> (usize, u8) {
     voxel_difference(a, b)
 }
 
+/// The short twin sweep that the replay and the offline-label tests read (run once per test run), in
+/// Cargo's temporary folder for integration tests.
+fn original_sweep() -> &'static (PathBuf, ReplayFiles) {
+    static SWEEP: OnceLock<(PathBuf, ReplayFiles)> = OnceLock::new();
+    SWEEP.get_or_init(|| {
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("sweep-replay-original");
+        if dir.exists() {
+            std::fs::remove_dir_all(&dir).unwrap();
+        }
+        std::fs::create_dir_all(&dir).unwrap();
+        let options = TwinOptions::with_run(RunOptions {
+            backend: BackendChoice::Cpu,
+            ..RunOptions::default()
+        });
+        let sweep = run_twin_sweep(short_scenario(), &options, &dir, &mut |_, _| {}).unwrap();
+        let replay = sweep
+            .files
+            .replay
+            .clone()
+            .expect("a twin sweep leaves the replay inputs");
+        (dir, replay)
+    })
+}
+
 #[test]
 fn a_twin_sweep_replayed_from_its_folder_makes_the_same_decisions_and_volume() {
-    let original = temp_dir("marus-replay-original-");
-    let options = TwinOptions::with_run(RunOptions {
-        backend: BackendChoice::Cpu,
-        ..RunOptions::default()
-    });
-    let sweep = run_twin_sweep(short_scenario(), &options, original.path(), &mut |_, _| {}).unwrap();
-    let replay_files = sweep
-        .files
-        .replay
-        .as_ref()
-        .expect("a twin sweep leaves the replay inputs");
+    let (original, replay_files) = original_sweep();
     for path in [
         &replay_files.robot_log,
         &replay_files.marker_log,
@@ -52,7 +77,7 @@ fn a_twin_sweep_replayed_from_its_folder_makes_the_same_decisions_and_volume() {
         assert!(path.is_file(), "{} missing", path.display());
     }
     assert!(replay_files.camera_dir.join("times.txt").is_file());
-    let before = report(original.path());
+    let before = report(original);
     eprintln!("original: {before}");
     assert_eq!(before["outcome"], "done", "{}", before["abort_reason"]);
     assert_eq!(
@@ -109,10 +134,7 @@ fn a_twin_sweep_replayed_from_its_folder_makes_the_same_decisions_and_volume() {
     }
     // The same volumes, voxel for voxel (bound: 0 differing voxels).
     for name in ["volume.mha", "volume_uncompensated.mha"] {
-        let (a, b) = (
-            volume(&original.path().join(name)),
-            volume(&replayed.path().join(name)),
-        );
+        let (a, b) = (volume(&original.join(name)), volume(&replayed.path().join(name)));
         let (differing, largest) = difference(&a, &b);
         let lit = a.voxels.iter().filter(|v| **v > 0).count();
         eprintln!(
@@ -174,4 +196,146 @@ fn the_twin_gives_the_same_files_for_the_same_seed() {
     ] {
         assert_eq!(a[key], b[key], "report `{key}` differs");
     }
+}
+
+/// Voxels at or above half in `volume`, as reference points (mm).
+fn lumen_points(volume: &Volume) -> Vec<nalgebra::Point3<f64>> {
+    let g = &volume.geometry;
+    let to_reference = g.reference_from_volume();
+    let [nx, ny, _] = g.dims;
+    volume
+        .voxels
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| **v >= 128)
+        .map(|(index, _)| {
+            let (i, j, k) = (
+                index as u32 % nx,
+                index as u32 / nx % ny,
+                index as u32 / (nx * ny),
+            );
+            to_reference.transform_point(&nalgebra::Point3::new(f64::from(i), f64::from(j), f64::from(k)))
+        })
+        .collect()
+}
+
+/// Whether the voxel of `volume` nearest `p` holds lumen.
+fn lumen_at(volume: &Volume, p: &nalgebra::Point3<f64>) -> bool {
+    let index = volume.geometry.volume_from_reference().transform_point(p);
+    let [i, j, k] = [index.x, index.y, index.z].map(|c| c.round());
+    if [i, j, k].iter().any(|c| *c < 0.0) {
+        return false;
+    }
+    volume.get(i as u32, j as u32, k as u32).is_some_and(|v| v >= 128)
+}
+
+#[test]
+fn compound_labels_a_recording_as_the_sweep_did_live_and_compounds_given_masks() {
+    let (original, _) = original_sweep();
+    let live = volume(&original.join("vessel.mha"));
+    let out = temp_dir("marus-offline-labels-");
+    let recording = original.join("recording.igs.mha");
+    let spacing = live.geometry.spacing_mm.x.to_string();
+    let compound = |extra: &[&std::ffi::OsStr], grey: &str, labels: &str| {
+        let output = marus_command()
+            .args([
+                "compound",
+                "--backend",
+                "cpu",
+                "--method",
+                "pnn",
+                "--spacing",
+                &spacing,
+            ])
+            .arg("--input")
+            .arg(&recording)
+            .arg("--output")
+            .arg(out.path().join(grey))
+            .arg("--labels")
+            .arg(out.path().join(labels))
+            .args(extra)
+            .output()
+            .unwrap();
+        (output.status.success(), support::printed(&output))
+    };
+    let surface = out.path().join("lumen.vtk");
+    let (ok, printed) = compound(
+        &["--surface".as_ref(), surface.as_os_str()],
+        "grey.mha",
+        "labels.mha",
+    );
+    assert!(ok, "marus compound --labels failed: {printed}");
+    eprintln!("{printed}");
+    let grey = volume(&out.path().join("grey.mha"));
+    let labels = volume(&out.path().join("labels.mha"));
+    assert_eq!(
+        labels.geometry, grey.geometry,
+        "the label and grey volumes share their grid"
+    );
+    let label_map = volume(&out.path().join("labels_label.mha"));
+    assert!(label_map.voxels.iter().all(|&v| v <= 1));
+    assert_eq!(
+        label_map.voxels.iter().filter(|&&v| v == 1).count(),
+        labels.voxels.iter().filter(|&&v| v >= 128).count()
+    );
+    assert!(surface.is_file());
+
+    // The live label volume lies on the sweep's grid, the offline one on the recording's automatic
+    // extent: compared where each one's lumen is, looked up in the other. The two lattices are offset
+    // by a fraction of a voxel, which moves the wall of a 3 mm lumen by up to a quarter voxel each side:
+    // Dice at least 0.93, and the same lumen volume within 2 %.
+    let (offline_points, live_points) = (lumen_points(&labels), lumen_points(&live));
+    let found_live = offline_points.iter().filter(|p| lumen_at(&live, p)).count();
+    let found_offline = live_points.iter().filter(|p| lumen_at(&labels, p)).count();
+    let dice = (found_live + found_offline) as f64 / (offline_points.len() + live_points.len()) as f64;
+    eprintln!(
+        "lumen voxels: {} offline, {} live; Dice {dice:.3}",
+        offline_points.len(),
+        live_points.len()
+    );
+    assert!(live_points.len() > 10_000, "the live vessel is nearly empty");
+    assert!(
+        dice >= 0.95,
+        "offline and live label volumes agree with Dice {dice:.3}"
+    );
+
+    // The same masks given as a label map sequence (0/1) compound to the same label volume, byte for byte.
+    let sequence = read_sequence(&recording, &ReadLimits::default()).unwrap();
+    let frames = frames_from_sequence(&sequence, None, "ImageToReference").unwrap();
+    let mut labeller = FrameLabeller::new(SegmenterParams::default());
+    let mut masks = Sequence::new(sequence.image_size);
+    for frame in &frames {
+        let mask = labeller.label(frame).unwrap();
+        let label_map: Vec<u8> = mask.pixels().iter().map(|&v| u8::from(v > 0)).collect();
+        let image = GrayImage::new(mask.width(), mask.height(), label_map).unwrap();
+        masks
+            .frames
+            .push(SequenceFrame::new(Some(image), Some(frame.timestamp_s)));
+    }
+    let masks_path = out.path().join("masks.igs.mha");
+    write_sequence(&masks_path, &masks, true).unwrap();
+    let (ok, printed) = compound(
+        &["--masks".as_ref(), masks_path.as_os_str()],
+        "grey2.mha",
+        "labels2.mha",
+    );
+    assert!(ok, "marus compound --masks failed: {printed}");
+    let given = volume(&out.path().join("labels2.mha"));
+    assert_eq!(given.geometry, labels.geometry);
+    let (differing, largest) = voxel_difference(&given, &labels);
+    assert_eq!(
+        differing, 0,
+        "{differing} voxels differ by up to {largest} grey levels"
+    );
+
+    // A mask sequence that does not fit the recording is refused, naming the problem.
+    masks.frames.pop();
+    write_sequence(&masks_path, &masks, true).unwrap();
+    let (ok, printed) = compound(
+        &["--masks".as_ref(), masks_path.as_os_str()],
+        "grey3.mha",
+        "labels3.mha",
+    );
+    assert!(!ok && printed.contains("masks for"), "{printed}");
+    assert!(!printed.contains("panicked"), "{printed}");
 }

@@ -242,6 +242,54 @@ fn assert_vessel_model(sweep: &TwinSweep, dir: &std::path::Path) {
     for plot in ["Vessel centre lines seen from above", "Radius along the vessel"] {
         assert!(html.contains(plot), "report.html lacks the plot {plot:?}");
     }
+    assert_surface_pictures(&html, compensated);
+}
+
+/// The report's pictures of the vessel surfaces: two views, compensated and uncompensated; seen across,
+/// the compensated surface covers about its length times its diameter.
+fn assert_surface_pictures(html: &str, compensated: &marus::report::VesselModelFigures) {
+    use base64::Engine as _;
+    let table = html
+        .split("<h3>Vessel surfaces</h3>")
+        .nth(1)
+        .and_then(|rest| rest.split("</table>").next())
+        .expect("report.html shows the vessel surfaces");
+    let rows: Vec<&str> = table.split("<tr><th>").skip(2).collect();
+    assert_eq!(rows.len(), 2, "two viewpoints");
+    for row in &rows {
+        let pictures: Vec<image::RgbImage> = row
+            .split("data:image/png;base64,")
+            .skip(1)
+            .map(|rest| {
+                let encoded = rest.split('"').next().unwrap();
+                let bytes = base64::engine::general_purpose::STANDARD.decode(encoded).unwrap();
+                image::load_from_memory(&bytes).unwrap().to_rgb8()
+            })
+            .collect();
+        assert_eq!(pictures.len(), 2, "compensated and uncompensated");
+        let px_per_mm: f64 = row
+            .split("<small>")
+            .nth(1)
+            .and_then(|s| s.split(" px/mm").next())
+            .and_then(|s| s.parse().ok())
+            .expect("the view's scale");
+        let covered = |p: &image::RgbImage| {
+            p.pixels()
+                .filter(|c| c.0 != [255, 255, 255] && c.0 != [0, 0, 0])
+                .count() as f64
+                / (px_per_mm * px_per_mm)
+        };
+        assert!(covered(&pictures[1]) > 0.0, "the uncompensated surface is drawn");
+        if row.starts_with("across") {
+            let expected = compensated.length_mm * 2.0 * compensated.mean_radius_mm;
+            let area = covered(&pictures[0]);
+            eprintln!("across: {area:.0} mm2 drawn, vessel {expected:.0} mm2");
+            assert!(
+                (area - expected).abs() < 0.1 * expected,
+                "the compensated surface covers {area:.0} mm2 seen across, the vessel {expected:.0} mm2"
+            );
+        }
+    }
 }
 
 #[test]

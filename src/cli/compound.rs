@@ -14,9 +14,14 @@ use marus_engine::compound::{
     Compounding, GeometrySpec, Method, ReconstructionOverrides, compound_job, plus_reconstruction,
 };
 use marus_engine::io::{
-    PlusConfig, ReadLimits, VolumeWriteOptions, frames_from_sequence, read_plus_config, read_sequence,
-    write_volume,
+    PlusConfig, ReadLimits, UsImageOrientation, VolumeWriteOptions, frames_from_sequence, read_plus_config,
+    read_sequence, write_mesh, write_volume,
 };
+use marus_engine::surface::isosurface;
+use marus_engine::{GrayImage, TrackedFrame, VolumeGeometry};
+use marus_pipeline::vessel::SegmenterParams;
+
+use marus::vessel::{FrameLabeller, compound_labels, thresholded};
 
 /// `marus compound --input SEQ [--config PLUS.xml] [--image-to-reference NAME] --output OUT.(mha|nrrd) ...`
 #[derive(clap::Args, Debug)]
@@ -53,6 +58,21 @@ pub struct CompoundArgs {
     /// auto | gpu | cpu
     #[arg(long, default_value = "auto")]
     pub backend: String,
+    /// Also a label volume of the vessel's lumen (`.mha`, `.mhd` or `.nrrd`): each frame's lumen mask
+    /// compounded with the frame's pose onto the output volume's grid (per voxel the fraction of the
+    /// frames that saw lumen there, 0-255), and beside it `<name>_label.<ext>` (1 where that fraction is
+    /// at least half). The masks are segmented from the frames, or read from `--masks`.
+    #[arg(long, value_name = "LABELS")]
+    pub labels: Option<PathBuf>,
+    /// The frames' masks as a sequence in PLUS layout (one image per frame of `--input`, in its order,
+    /// the same size), instead of segmenting the frames: a label map (values 0/1) or a probability
+    /// (0-255). Their poses are those of `--input`'s frames. Needs `--labels`.
+    #[arg(long, requires = "labels", value_name = "MASKS")]
+    pub masks: Option<PathBuf>,
+    /// The surface of the lumen (the label volume's isosurface at half): `.vtk`, `.stl` or `.ply`, in
+    /// reference mm. Needs `--labels`.
+    #[arg(long, requires = "labels", value_name = "MESH")]
+    pub surface: Option<PathBuf>,
 }
 
 /// The compounding parameters and the output-geometry rule of a PLUS config and the flags (each flag
@@ -200,6 +220,9 @@ pub fn run(args: &CompoundArgs) -> anyhow::Result<()> {
         stats.frames_accepted as f64 / seconds.max(1e-9),
         started.elapsed().as_secs_f64()
     );
+    if let Some(labels_path) = &args.labels {
+        write_labels(args, labels_path, &frames, &volume.geometry, &config, &options)?;
+    }
     // One line for scripts (scripts/bench-vs-plus.sh): reading, placing and allocating; frame insertion (every frame compounded, the
     // backend idle), hole filling and read-back (the snapshot), the file write, and all of it.
     println!(
@@ -208,4 +231,138 @@ pub fn run(args: &CompoundArgs) -> anyhow::Result<()> {
         started.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+/// `--labels` (with `--masks` and `--surface`): the lumen masks, segmented or read, compounded onto the
+/// grey volume's `geometry` and written.
+fn write_labels(
+    args: &CompoundArgs,
+    labels_path: &Path,
+    frames: &[TrackedFrame],
+    geometry: &VolumeGeometry,
+    config: &CompoundConfig,
+    options: &CompounderOptions,
+) -> anyhow::Result<()> {
+    let started = Instant::now();
+    let (masks, source) = match &args.masks {
+        Some(path) => (read_masks(path, frames)?, format!("masks of {}", path.display())),
+        None => {
+            let mut labeller = FrameLabeller::new(SegmenterParams::default());
+            let masks = frames
+                .iter()
+                .map(|frame| labeller.label(frame))
+                .collect::<Result<Vec<_>, _>>()?;
+            let s = labeller.summary();
+            (
+                masks,
+                format!(
+                    "lumen found in {} of {} frames (mean confidence {:.2}, {:.2} ms a frame)",
+                    s.frames_with_lumen, s.frames, s.mean_confidence, s.ms_per_frame
+                ),
+            )
+        }
+    };
+    let labels = compound_labels(frames, masks, geometry, config, options)?;
+    write_volume(labels_path, &labels, VolumeWriteOptions::default())
+        .with_context(|| format!("writing {}", labels_path.display()))?;
+    let label_map_path = with_stem_suffix(labels_path, "_label");
+    write_volume(
+        &label_map_path,
+        &thresholded(&labels),
+        VolumeWriteOptions::default(),
+    )
+    .with_context(|| format!("writing {}", label_map_path.display()))?;
+    let lumen_voxels = labels.voxels.iter().filter(|&&v| v >= 128).count();
+    let voxel_mm3: f64 = geometry.spacing_mm.iter().product();
+    println!(
+        "labels: {source}; {:.0} mm3 of lumen -> {} and {} ({:.2} s)",
+        lumen_voxels as f64 * voxel_mm3,
+        labels_path.display(),
+        label_map_path.display(),
+        started.elapsed().as_secs_f64()
+    );
+    if let Some(surface_path) = &args.surface {
+        let mesh = isosurface(&labels, 127.5);
+        write_mesh(surface_path, &mesh, "marus lumen surface")
+            .with_context(|| format!("writing {}", surface_path.display()))?;
+        println!(
+            "surface: {} triangles, {:.0} mm3 enclosed -> {}",
+            mesh.triangles.len(),
+            mesh.enclosed_volume_mm3(),
+            surface_path.display()
+        );
+    }
+    Ok(())
+}
+
+/// `path` with `suffix` added to its file stem (`vessel.mha` -> `vessel_label.mha`).
+fn with_stem_suffix(path: &Path, suffix: &str) -> PathBuf {
+    let stem = path
+        .file_stem()
+        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+    let name = match path.extension() {
+        Some(extension) => format!("{stem}{suffix}.{}", extension.to_string_lossy()),
+        None => format!("{stem}{suffix}"),
+    };
+    path.with_file_name(name)
+}
+
+/// Frames whose timestamps differ by more than this are not the same frame, s.
+const MASK_TIME_TOLERANCE_S: f64 = 1e-3;
+
+/// The masks of `--masks`, one per frame of `frames` (checked: count, size, and the timestamps where
+/// both sequences carry them), as 0-255 probabilities: a label map's 1 becomes 255.
+fn read_masks(path: &Path, frames: &[TrackedFrame]) -> anyhow::Result<Vec<GrayImage>> {
+    let sequence = read_sequence(path, &ReadLimits::default())
+        .with_context(|| format!("reading the mask sequence {}", path.display()))?;
+    if sequence.orientation != UsImageOrientation::Mf {
+        bail!(
+            "{}: masks in {} orientation; they must be in MF orientation, as the frames are compounded",
+            path.display(),
+            sequence.orientation.igsio_name()
+        );
+    }
+    if sequence.frames.len() != frames.len() {
+        bail!(
+            "{}: {} masks for {} frames of --input: the mask sequence needs one image per frame",
+            path.display(),
+            sequence.frames.len(),
+            frames.len()
+        );
+    }
+    let mut masks = Vec::with_capacity(frames.len());
+    for (index, (mask, frame)) in sequence.frames.into_iter().zip(frames).enumerate() {
+        let Some(image) = mask.image else {
+            bail!("{}: mask {index} has no image data", path.display());
+        };
+        if (image.width(), image.height()) != (frame.image.width(), frame.image.height()) {
+            bail!(
+                "{}: mask {index} is {}x{} pixels but its frame is {}x{}",
+                path.display(),
+                image.width(),
+                image.height(),
+                frame.image.width(),
+                frame.image.height()
+            );
+        }
+        if let Some(t) = mask.timestamp_s
+            && (t - frame.timestamp_s).abs() > MASK_TIME_TOLERANCE_S
+        {
+            bail!(
+                "{}: mask {index} is stamped {t:.6} s but its frame {:.6} s: not the same frame",
+                path.display(),
+                frame.timestamp_s
+            );
+        }
+        masks.push(image);
+    }
+    // A label map (0/1, as 3D Slicer exports a segmentation) holds lumen where it is 1.
+    if masks.iter().all(|m| m.pixels().iter().all(|&v| v <= 1)) {
+        for mask in &mut masks {
+            let scaled: Vec<u8> = mask.pixels().iter().map(|&v| v * 255).collect();
+            *mask = GrayImage::new(mask.width(), mask.height(), scaled)
+                .with_context(|| format!("{}: scaling a label map", path.display()))?;
+        }
+    }
+    Ok(masks)
 }

@@ -9,11 +9,12 @@ use std::path::Path;
 use base64::Engine as _;
 use image::{GrayImage, Luma};
 use marus_engine::Volume;
+use marus_engine::surface::Mesh;
 use marus_pipeline::overlay::draw_overlay;
 use nalgebra::Point3;
 
 use super::metrics::tangential_distance_to_polyline;
-use super::{SweepReport, Truth};
+use super::{SweepReport, Truth, surface_view};
 use crate::controller::SweepController;
 
 fn png_data_uri(
@@ -253,7 +254,11 @@ type FigureCell = dyn Fn(&super::VesselModelFigures) -> String;
 
 /// The vessel segmented and compounded (`vessel*.mha`, `.vtk`, `.json`): its figures, the centre lines
 /// seen from above and the radius along them, compensated and not.
-fn vessel_section(html: &mut String, model: &super::VesselModelReport) {
+fn vessel_section(
+    html: &mut String,
+    model: &super::VesselModelReport,
+    surfaces: [Option<&Mesh>; 2],
+) -> Result<(), String> {
     let s = &model.segmentation;
     let _ = write!(
         html,
@@ -317,6 +322,55 @@ fn vessel_section(html: &mut String, model: &super::VesselModelReport) {
         false,
     ));
     html.push_str("</div>");
+    surface_pictures(html, surfaces)
+}
+
+/// Colours of the compensated and uncompensated surfaces (those of their plots).
+const SURFACE_COLOURS: [[u8; 3]; 2] = [[31, 119, 180], [214, 39, 40]];
+
+/// The two vessel surfaces rendered from two viewpoints, one camera per viewpoint for both.
+fn surface_pictures(html: &mut String, surfaces: [Option<&Mesh>; 2]) -> Result<(), String> {
+    let present: Vec<&Mesh> = surfaces
+        .iter()
+        .flatten()
+        .copied()
+        .filter(|m| !m.triangles.is_empty())
+        .collect();
+    // Framed on the compensated surface where there is one: the broken uncompensated one is then seen
+    // at the same place and scale, pieces off to the side cut by the frame rather than shrinking it.
+    let framing: Vec<&Mesh> = match surfaces[0] {
+        Some(m) if !m.triangles.is_empty() => vec![m],
+        _ => present.clone(),
+    };
+    let Some(cameras) = surface_view::vessel_cameras(&framing, 640, 260) else {
+        return Ok(());
+    };
+    let _ = write!(
+        html,
+        "<h3>Vessel surfaces</h3><p>The isosurfaces of <code>vessel.vtk</code> (blue) and <code>vessel_uncompensated.vtk</code> (red), each view one camera for both; the bar is {:.0} mm.</p><table><tr><th></th><th>compensated</th><th>uncompensated</th></tr>",
+        surface_view::SCALE_BAR_MM
+    );
+    for camera in &cameras {
+        let _ = write!(
+            html,
+            "<tr><th>{}<br><small>{:.2} px/mm</small></th>",
+            camera.name,
+            camera.px_per_mm()
+        );
+        for (surface, colour) in surfaces.iter().zip(SURFACE_COLOURS) {
+            match surface {
+                Some(mesh) => {
+                    let picture = surface_view::render(mesh, camera, colour);
+                    let uri = png_data_uri(|out| picture.write_to(out, image::ImageFormat::Png))?;
+                    let _ = write!(html, "<td><img src=\"{uri}\"></td>");
+                }
+                None => html.push_str("<td>-</td>"),
+            }
+        }
+        html.push_str("</tr>");
+    }
+    html.push_str("</table>");
+    Ok(())
 }
 
 /// Writes `report.html`.
@@ -326,6 +380,7 @@ pub fn write(
     controller: &SweepController,
     volume: Option<&Volume>,
     uncompensated: Option<&Volume>,
+    vessel_surfaces: [Option<&Mesh>; 2],
     truth: Option<&dyn Truth>,
 ) -> Result<(), String> {
     let log = controller.log();
@@ -512,7 +567,7 @@ pub fn write(
     }
     html.push_str("</table>");
     if let Some(model) = &report.vessel_model {
-        vessel_section(&mut html, model);
+        vessel_section(&mut html, model, vessel_surfaces)?;
     }
     let _ = write!(
         html,

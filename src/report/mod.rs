@@ -14,6 +14,7 @@
 
 pub mod html;
 pub mod metrics;
+pub mod surface_view;
 
 use std::path::Path;
 

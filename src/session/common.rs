@@ -17,6 +17,7 @@ use marus_drivers::recording::{RecordingError, RecordingWriter};
 use marus_drivers::replay::{LoggingCamera, LoggingMarkers, LoggingRobot, MarkerLogWriter, RobotLogWriter};
 use marus_drivers::settings::InvalidSetting;
 use marus_engine::io::{VolumeWriteOptions, write_volume};
+use marus_engine::surface::Mesh;
 use nalgebra::Isometry3;
 
 use crate::controller::{ControllerConfig, SweepController};
@@ -243,7 +244,7 @@ fn write_outputs(
         .map(|(v, _)| write("volume_uncompensated.mha", v))
         .transpose()?;
     let uncompensated_ref = uncompensated.as_ref().map(|(v, c)| (v, c.as_slice()));
-    let (vessel_files, vessel_report) = write_vessel(controller, result, session)?;
+    let (vessel_files, vessel_report, vessel_surfaces) = write_vessel(controller, result, session)?;
     let mut sweep_report = report::build(
         controller,
         result,
@@ -262,6 +263,7 @@ fn write_outputs(
         controller,
         result.volume.as_ref(),
         uncompensated_ref.map(|(v, _)| v),
+        [&vessel_surfaces[0], &vessel_surfaces[1]].map(Option::as_ref),
         session.truth,
     )
     .map_err(output_error(&report_html))?;
@@ -287,15 +289,20 @@ pub struct VesselFiles {
     pub written: Vec<PathBuf>,
 }
 
+/// What [`write_vessel`] wrote: the files, the report's figures of the vessel models, and the
+/// surfaces (compensated, uncompensated) for the report's pictures.
+type WrittenVessel = (VesselFiles, Option<report::VesselModelReport>, [Option<Mesh>; 2]);
+
 /// Writes the vessel's files (see [`VesselFiles`]) and returns the report's figures of their models.
 fn write_vessel(
     controller: &SweepController,
     result: &RunResult,
     session: &SessionRun<'_>,
-) -> Result<(VesselFiles, Option<report::VesselModelReport>), SessionError> {
+) -> Result<WrittenVessel, SessionError> {
     let mut files = VesselFiles::default();
+    let mut surfaces = [None, None];
     let Some(labels) = result.labels.as_ref() else {
-        return Ok((files, None));
+        return Ok((files, None, surfaces));
     };
     let true_vessel = session.truth.and_then(|t| t.vessels_object().into_iter().next());
     let mut figures = [None, None];
@@ -365,6 +372,7 @@ fn write_vessel(
             let json = serde_json::to_string_pretty(&model).map_err(|e| Box::new(e) as ErrorSource)?;
             std::fs::write(p, json).map_err(Into::into)
         })?;
+        surfaces[k] = Some(mesh);
         figures[k] = model.as_ref().map(|model| {
             let truth = true_vessel.as_ref().map(|(centerline, radius)| {
                 crate::vessel::label_agreement(volume, coverage, model, centerline, *radius)
@@ -380,5 +388,6 @@ fn write_vessel(
             compensated,
             uncompensated,
         }),
+        surfaces,
     ))
 }
