@@ -13,7 +13,7 @@ APT_PACKAGES=(
   libopencv-dev                                         # the `opencv` feature (chessboard / ArUco detection)
   python3 python3-pip python3-venv
 )
-PIP_PACKAGES=(pyigtl SimpleITK pynrrd maturin numpy pytest vtk)
+PIP_PACKAGES=(pyigtl SimpleITK pynrrd maturin numpy pytest vtk onnx)
 
 missing=()
 for p in "${APT_PACKAGES[@]}"; do

@@ -22,7 +22,13 @@
 //!
 //! The twin's frames (`marus_drivers::sim::ultrasound`) are measured against their true lumen in
 //! `drivers/tests/sim_ultrasound.rs`; `pipeline/benches/vision.rs` times a frame.
+//!
+//! With the feature `onnx`, [`OnnxSegmenter`] (module `onnx`) segments with a learned model (a
+//! U-Net in an ONNX file) instead; [`FrameSegmenter`] holds either, so a caller picks one at start-up
+//! and segments every frame the same way.
 
+#[cfg(feature = "onnx")]
+mod onnx;
 mod regions;
 mod segment;
 mod smoothing;
@@ -31,6 +37,8 @@ use std::ops::RangeInclusive;
 
 use serde::{Deserialize, Serialize};
 
+#[cfg(feature = "onnx")]
+pub use onnx::{OnnxSegmenter, OnnxSpec, OutputKind, metadata_keys};
 pub use segment::LumenSegmenter;
 
 /// Parameters of the lumen segmentation.
@@ -82,13 +90,13 @@ impl Default for SegmenterParams {
     }
 }
 
-/// Why a segmenter could not be built.
+/// Why a segmenter could not be built, or a learned one could not segment a frame.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum SegmentError {
     /// A parameter is out of its range.
     #[error("segmenter parameter `{field}`: {problem}")]
     InvalidParameter {
-        /// The field of [`SegmenterParams`].
+        /// The field of [`SegmenterParams`] (or of the learned segmenter's `OnnxSpec`).
         field: &'static str,
         /// What is wrong with its value.
         problem: String,
@@ -96,6 +104,87 @@ pub enum SegmentError {
     /// The pixel size is not finite and positive.
     #[error("pixel size must be finite and positive in both directions, got {0:?} mm")]
     InvalidPixelSize([f64; 2]),
+    /// The model file could not be read.
+    #[error("cannot read the segmentation model {path}: {problem}")]
+    ModelRead {
+        /// The file.
+        path: String,
+        /// The I/O error.
+        problem: String,
+    },
+    /// The file is not an ONNX model, or tract cannot load or plan its graph (an unsupported
+    /// operator, shapes that do not fit).
+    #[error("segmentation model {path}: {problem}")]
+    ModelParse {
+        /// The file.
+        path: String,
+        /// What failed.
+        problem: String,
+    },
+    /// The model is ONNX but breaks the segmenter's contract: its input is not `[1, 1, H, W]` f32,
+    /// its output not one `[1, 1, H, W]` map, or its `marus.*` metadata is not understood.
+    #[error("segmentation model {path} does not fit the segmenter: {problem}")]
+    ModelContract {
+        /// The file.
+        path: String,
+        /// Which part of the contract, and what the model has instead.
+        problem: String,
+    },
+    /// Running the model on a frame failed inside the inference engine.
+    #[error("segmentation model inference failed: {0}")]
+    Inference(String),
+    /// The model ran but its output cannot be a lumen map (wrong shape, not finite, a probability
+    /// outside [0, 1]).
+    #[error("segmentation model output: {0}")]
+    ModelOutput(String),
+}
+
+/// Either segmenter behind one interface: the classical one ([`LumenSegmenter`]) or, with the
+/// feature `onnx`, the learned one ([`OnnxSegmenter`]).
+// One segmenter lives for a whole sweep: a few hundred bytes more in the smaller variant cost
+// nothing, and a box would only add an indirection per frame.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug)]
+pub enum FrameSegmenter {
+    /// Classical image processing, with memory of the previous frames' lumen.
+    Classical(LumenSegmenter),
+    /// A learned model in an ONNX file.
+    #[cfg(feature = "onnx")]
+    Onnx(OnnxSegmenter),
+}
+
+impl FrameSegmenter {
+    /// The lumen in `image`. The classical segmenter never fails; the learned one fails when its
+    /// model cannot run on the frame or gives an output that is not a lumen map.
+    pub fn segment(&mut self, image: &marus_engine::GrayImage) -> Result<LumenSegmentation, SegmentError> {
+        match self {
+            Self::Classical(segmenter) => Ok(segmenter.segment(image)),
+            #[cfg(feature = "onnx")]
+            Self::Onnx(segmenter) => segmenter.segment(image),
+        }
+    }
+
+    /// Forgets what the previous frames left (a new segment of the sweep starts).
+    pub fn reset(&mut self) {
+        match self {
+            Self::Classical(segmenter) => segmenter.reset(),
+            #[cfg(feature = "onnx")]
+            Self::Onnx(segmenter) => segmenter.reset(),
+        }
+    }
+}
+
+impl From<LumenSegmenter> for FrameSegmenter {
+    fn from(segmenter: LumenSegmenter) -> Self {
+        Self::Classical(segmenter)
+    }
+}
+
+#[cfg(feature = "onnx")]
+impl From<OnnxSegmenter> for FrameSegmenter {
+    fn from(segmenter: OnnxSegmenter) -> Self {
+        Self::Onnx(segmenter)
+    }
 }
 
 /// The lumen found in one frame.
