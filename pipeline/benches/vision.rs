@@ -2,7 +2,10 @@
 //! frame (target < 5 ms, so the motion monitor keeps up with 30 Hz), the vision stages of `marus plan`
 //! (markers, end markers, line, 3D lift, normals) and the whole plan including the sweep planning
 //! (target well under 100 ms), and the renderer itself. Also the vessel lumen segmentation of one
-//! twin-like 150x200 B-mode frame (target well under 20 ms, the frame period at 50 fps; aim < 2 ms).
+//! twin-like 150x200 B-mode frame (target well under 20 ms, the frame period at 50 fps; aim < 2 ms),
+//! and with the feature `onnx` the same frame through the learned segmenter running the tests' small
+//! U-Net (`tests/onnx/make_unet.py`, run with python3 into a temporary directory): the cost of tract
+//! and the resizing around a model, not of a trained U-Net, which has far more channels.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use marus_pipeline::CameraIntrinsics;
@@ -82,5 +85,48 @@ fn lumen(c: &mut Criterion) {
     });
 }
 
-criterion_group!(vision, benches, lumen);
+#[cfg(feature = "onnx")]
+fn lumen_onnx(c: &mut Criterion) {
+    use marus_pipeline::vessel::{OnnxSegmenter, OnnxSpec};
+    let dir = tempfile::tempdir().expect("a temporary directory");
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/onnx/make_unet.py");
+    let made = std::process::Command::new("python3")
+        .arg(script)
+        .arg(dir.path())
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        made,
+        "{script} failed: run scripts/setup.sh for python3, numpy and onnx"
+    );
+    let frames: Vec<_> = (0..8)
+        .map(|seed| BmodeScene::twin_like().render(seed).0)
+        .collect();
+    let mut next = frames.iter().cycle();
+    for (name, label) in [
+        (
+            "unet_dynamic.onnx",
+            "lumen segment 150x200 B-mode, ONNX U-Net at the frame's size",
+        ),
+        (
+            "unet.onnx",
+            "lumen segment 150x200 B-mode, ONNX U-Net resized to 56x40",
+        ),
+    ] {
+        let mut segmenter = OnnxSegmenter::load(&dir.path().join(name), &OnnxSpec::default())
+            .expect("the script's model loads");
+        c.bench_function(label, |b| {
+            b.iter(|| {
+                segmenter
+                    .segment(next.next().expect("a cycle never ends"))
+                    .expect("the model runs")
+            });
+        });
+    }
+}
+
+#[cfg(not(feature = "onnx"))]
+fn lumen_onnx(_: &mut Criterion) {}
+
+criterion_group!(vision, benches, lumen, lumen_onnx);
 criterion_main!(vision);
