@@ -403,6 +403,21 @@ fn files_that_are_not_fitting_models_are_refused_with_the_problem_named() {
     }
     assert!(matches!(refuse("missing.onnx"), SegmentError::ModelRead { .. }));
 
+    // A dynamic U-Net cannot take an odd size (its skip connection no longer fits the
+    // up-sampled half): an error naming the size, and the segmenter still works afterwards.
+    let mut dynamic = load(&dir, "unet_dynamic.onnx");
+    let odd = GrayImage::filled(55, 41, 100).expect("a size");
+    match dynamic.segment(&odd) {
+        Err(SegmentError::ModelParse { problem, .. }) => {
+            eprintln!("55 x 41 through the dynamic U-Net: {problem}");
+            assert!(problem.contains("55 x 41"), "{problem}");
+        }
+        other => panic!("{other:?}"),
+    }
+    let (frame, reference) = unet_case(&dir, 0);
+    let probability = dynamic.probability(&frame).expect("a fitting size runs");
+    assert!(max_abs_difference(&probability, &reference) <= PROBABILITY_BOUND);
+
     // A logit model declared as a probability one is caught at the first frame, not masked.
     let as_probability = OnnxSpec {
         output: Some(OutputKind::Probability),

@@ -23,12 +23,12 @@
 //! The twin's frames (`marus_drivers::sim::ultrasound`) are measured against their true lumen in
 //! `drivers/tests/sim_ultrasound.rs`; `pipeline/benches/vision.rs` times a frame.
 //!
-//! With the feature `onnx`, [`OnnxSegmenter`] (module `onnx`) segments with a learned model (a
+//! With the feature `onnx`, `OnnxSegmenter` (module `onnx`) segments with a learned model (a
 //! U-Net in an ONNX file) instead; [`FrameSegmenter`] holds either, so a caller picks one at start-up
 //! and segments every frame the same way.
 
 #[cfg(feature = "onnx")]
-mod onnx;
+pub mod onnx;
 mod regions;
 mod segment;
 mod smoothing;
@@ -140,7 +140,7 @@ pub enum SegmentError {
 }
 
 /// Either segmenter behind one interface: the classical one ([`LumenSegmenter`]) or, with the
-/// feature `onnx`, the learned one ([`OnnxSegmenter`]).
+/// feature `onnx`, the learned one (`OnnxSegmenter`).
 // One segmenter lives for a whole sweep: a few hundred bytes more in the smaller variant cost
 // nothing, and a box would only add an indirection per frame.
 #[allow(clippy::large_enum_variant)]

@@ -203,22 +203,39 @@ impl OnnxSegmenter {
                 }
             },
         };
-        let number = |given: Option<f32>, key: &str, default: f32| -> Result<f32, SegmentError> {
-            let value = match (given, metadata(key)) {
-                (Some(v), _) => v,
-                (None, None) => default,
-                (None, Some(text)) => text
-                    .parse::<f32>()
-                    .map_err(|_| contract_error(format!("metadata `{key}` = `{text}` is not a number")))?,
+        let number = |given: Option<f32>, field: &'static str, key: &str, default: f32| {
+            let Some(value) = given else {
+                let Some(text) = metadata(key) else {
+                    return Ok(default);
+                };
+                return match text.parse::<f32>() {
+                    Ok(value) if value.is_finite() => Ok(value),
+                    _ => Err(contract_error(format!(
+                        "metadata `{key}` = `{text}` is not a finite number"
+                    ))),
+                };
             };
             if value.is_finite() {
                 Ok(value)
             } else {
-                Err(contract_error(format!("`{key}` must be finite, got {value}")))
+                Err(SegmentError::InvalidParameter {
+                    field,
+                    problem: format!("must be finite, got {value}"),
+                })
             }
         };
-        let input_scale = number(spec.input_scale, metadata_keys::INPUT_SCALE, 1.0 / 255.0)?;
-        let input_offset = number(spec.input_offset, metadata_keys::INPUT_OFFSET, 0.0)?;
+        let input_scale = number(
+            spec.input_scale,
+            "input_scale",
+            metadata_keys::INPUT_SCALE,
+            1.0 / 255.0,
+        )?;
+        let input_offset = number(
+            spec.input_offset,
+            "input_offset",
+            metadata_keys::INPUT_OFFSET,
+            0.0,
+        )?;
 
         let model = guarded(|| tract_onnx::onnx().model_for_proto_model(&proto))
             .map_err(|e| parse_error(format!("tract cannot read the graph: {e}")))?;
