@@ -10,6 +10,7 @@
 //! planned sweep in the object frame (the frames' footprints plus a margin), so its geometry is known
 //! before the frames arrive; segment corrections are applied to it as they are decided.
 
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use marus_drivers::recording::{RecordingError, RecordingWriter};
@@ -26,7 +27,7 @@ use serde::{Deserialize, Serialize};
 use crate::controller::machine::{DeviceRole, FaultKind, FaultResponse};
 use crate::controller::{Command, Event, SweepController};
 use crate::interrupt::StopRequest;
-use crate::vessel::{LiveLabels, RunLabels};
+use crate::vessel::{FrameLabeller, LiveLabels, RunLabels, SegmenterChoice};
 
 /// The devices of one sweep, one per role.
 pub struct Devices<'a> {
@@ -68,6 +69,9 @@ pub struct RunOptions {
     pub accumulation: Accumulation,
     /// Margin around the planned sweep's footprint in the live volume, mm.
     pub volume_margin_mm: f64,
+    /// The learned lumen segmenter's model, an ONNX file (a U-Net; needs marus built with the `onnx`
+    /// feature); absent: the classical segmenter. Relative to the configuration file's folder.
+    pub segmenter_model: Option<PathBuf>,
 }
 
 impl Default for RunOptions {
@@ -82,6 +86,7 @@ impl Default for RunOptions {
             backend: CompounderOptions::default().backend,
             accumulation: compound.accumulation,
             volume_margin_mm: 10.0,
+            segmenter_model: None,
         }
     }
 }
@@ -92,7 +97,25 @@ impl RunOptions {
         positive("tick_s", self.tick_s)?;
         positive("max_duration_s", self.max_duration_s)?;
         positive("volume_margin_mm", self.volume_margin_mm)?;
-        at_least("spacing_mm", self.spacing_mm, 0.1, "mm")
+        at_least("spacing_mm", self.spacing_mm, 0.1, "mm")?;
+        if let Some(path) = &self.segmenter_model {
+            // Loaded here, before any device moves, so that a wrong model file stops the run at once
+            // instead of leaving a sweep without its vessel.
+            FrameLabeller::new(&SegmenterChoice::Model(path.clone()))
+                .map_err(|e| InvalidSetting::new("segmenter_model", e.to_string()))?;
+        }
+        Ok(())
+    }
+
+    /// A relative `segmenter_model` made absolute from `dir` (the configuration file's folder), so
+    /// that the run, and the replay configuration it writes, find the file from anywhere.
+    pub fn resolve_paths(&mut self, dir: &Path) {
+        if let Some(path) = self.segmenter_model.as_mut()
+            && path.is_relative()
+        {
+            let joined = dir.join(&*path);
+            *path = std::path::absolute(&joined).unwrap_or(joined);
+        }
     }
 
     /// The compounding settings of the volumes.
@@ -355,6 +378,7 @@ impl<'a> LiveVolume<'a> {
                 compounder.geometry().clone(),
                 &self.options.compound_config(),
                 self.options.compounder_options(),
+                &SegmenterChoice::from_model(self.options.segmenter_model.as_deref()),
             ) {
                 Ok(mut labels) => {
                     labels.correct(0, controller.segment_correction_of(0));

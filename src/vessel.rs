@@ -23,18 +23,55 @@ use marus_engine::compound::{
     GeometrySpec, compound_job,
 };
 use marus_engine::{GrayImage, SegmentId, TrackedFrame, Volume, VolumeGeometry};
-use marus_pipeline::vessel::{LumenSegmenter, SegmenterParams};
+use marus_pipeline::vessel::{FrameSegmenter, LumenSegmenter, SegmentError, SegmenterParams};
+use std::path::{Path, PathBuf};
+
 use nalgebra::{Isometry3, Point3, Vector3};
 use serde::Serialize;
 
 use crate::report::metrics::sample;
 
-/// Segments frames one after the other, as they arrive: the segmenter is made for the first frame's
-/// pixel size and forgets the previous lumen where a new segment of the sweep starts (after a halt the
+/// Which segmenter finds the lumen in each frame.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub enum SegmenterChoice {
+    /// The classical segmenter with its default parameters (no model).
+    #[default]
+    Classical,
+    /// A learned model (a U-Net) in an ONNX file, whose contract (input size, scaling, output) is
+    /// documented with `marus_pipeline::vessel::OnnxSegmenter`; needs marus built with the `onnx`
+    /// feature.
+    Model(PathBuf),
+}
+
+impl SegmenterChoice {
+    /// The model at `path` when there is one (`--model`, `run.segmenter_model`), else the classical one.
+    pub fn from_model(path: Option<&Path>) -> Self {
+        path.map_or(Self::Classical, |p| Self::Model(p.to_path_buf()))
+    }
+}
+
+/// Why the vessel's labels could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum VesselError {
+    /// The segmenter could not be loaded or could not segment a frame.
+    #[error(transparent)]
+    Segment(#[from] SegmentError),
+    /// The masks could not be compounded.
+    #[error(transparent)]
+    Compound(#[from] CompoundError),
+    /// A model was given to a marus built without the learned segmenter.
+    #[error(
+        "the segmentation model {0}: this marus was built without the learned segmenter (rebuild with `--features onnx`)"
+    )]
+    OnnxNotBuilt(PathBuf),
+}
+
+/// Segments frames one after the other, as they arrive: the classical segmenter is made for the first
+/// frame's pixel size, a learned one is loaded at once (so a bad model file fails before the first
+/// frame); either forgets the previous lumen where a new segment of the sweep starts (after a halt the
 /// vessel is elsewhere in the image). Counts what it found and the time it took.
 pub struct FrameLabeller {
-    params: SegmenterParams,
-    segmenter: Option<LumenSegmenter>,
+    segmenter: Option<FrameSegmenter>,
     segment: Option<SegmentId>,
     frames: usize,
     confidence_sum: f64,
@@ -43,22 +80,33 @@ pub struct FrameLabeller {
 }
 
 impl FrameLabeller {
-    /// A labeller with the classical segmenter's `params`.
-    pub fn new(params: SegmenterParams) -> Self {
-        Self {
-            params,
-            segmenter: None,
+    /// A labeller with the chosen segmenter; a model is loaded and checked here.
+    pub fn new(choice: &SegmenterChoice) -> Result<Self, VesselError> {
+        let segmenter = match choice {
+            SegmenterChoice::Classical => None,
+            #[cfg(feature = "onnx")]
+            SegmenterChoice::Model(path) => {
+                Some(FrameSegmenter::from(marus_pipeline::vessel::OnnxSegmenter::load(
+                    path,
+                    &marus_pipeline::vessel::OnnxSpec::default(),
+                )?))
+            }
+            #[cfg(not(feature = "onnx"))]
+            SegmenterChoice::Model(path) => return Err(VesselError::OnnxNotBuilt(path.clone())),
+        };
+        Ok(Self {
+            segmenter,
             segment: None,
             frames: 0,
             confidence_sum: 0.0,
             lumen_frames: 0,
             seconds: 0.0,
-        }
+        })
     }
 
     /// The lumen mask of `frame` (255 = lumen, same size as its image). An invalid frame, or one whose
     /// pose gives no pixel size, gets an empty mask and is not counted.
-    pub fn label(&mut self, frame: &TrackedFrame) -> Result<GrayImage, CompoundError> {
+    pub fn label(&mut self, frame: &TrackedFrame) -> Result<GrayImage, VesselError> {
         let started = std::time::Instant::now();
         if self.segment != Some(frame.segment) {
             self.segment = Some(frame.segment);
@@ -68,11 +116,13 @@ impl FrameLabeller {
         }
         if self.segmenter.is_none() && frame.valid {
             // A frame the compounder would refuse gives no segmenter: it gets an empty mask.
-            self.segmenter = LumenSegmenter::new(self.params.clone(), pixel_mm(frame)).ok();
+            self.segmenter = LumenSegmenter::new(SegmenterParams::default(), pixel_mm(frame))
+                .ok()
+                .map(FrameSegmenter::from);
         }
         let mask = match self.segmenter.as_mut() {
             Some(s) if frame.valid => {
-                let found = s.segment(&frame.image);
+                let found = s.segment(&frame.image)?;
                 self.frames += 1;
                 self.confidence_sum += found.confidence;
                 if found.area_px > 0 {
@@ -152,14 +202,15 @@ fn label_config(grey: &CompoundConfig) -> CompoundConfig {
 
 impl LiveLabels {
     /// A label volume on `geometry` (the live volume's), compounding as [`label_config`] of the grey
-    /// volume's `config`, with `options`.
+    /// volume's `config`, with `options`, the masks from the `segmenter` chosen.
     pub fn new(
         geometry: VolumeGeometry,
         config: &CompoundConfig,
         options: CompounderOptions,
-    ) -> Result<Self, CompoundError> {
+        segmenter: &SegmenterChoice,
+    ) -> Result<Self, VesselError> {
         Ok(Self {
-            labeller: FrameLabeller::new(SegmenterParams::default()),
+            labeller: FrameLabeller::new(segmenter)?,
             compounder: Compounder::new(geometry, label_config(config), options)?,
             masks: Vec::new(),
         })
@@ -172,12 +223,13 @@ impl LiveLabels {
     }
 
     /// Segments `frame` and compounds its mask.
-    pub fn add(&mut self, frame: &TrackedFrame) -> Result<(), CompoundError> {
+    pub fn add(&mut self, frame: &TrackedFrame) -> Result<(), VesselError> {
         let mask = self.labeller.label(frame).map_err(|e| match e {
-            CompoundError::BadFrame { source, .. } => CompoundError::BadFrame {
+            VesselError::Compound(CompoundError::BadFrame { source, .. }) => CompoundError::BadFrame {
                 index: self.masks.len(),
                 source,
-            },
+            }
+            .into(),
             other => other,
         })?;
         let masked = frame.with_image(mask);

@@ -22,13 +22,12 @@ use std::sync::OnceLock;
 use marus::runner::RunOptions;
 use marus::session::common::ReplayFiles;
 use marus::session::twin::{TwinOptions, run_twin_sweep};
-use marus::vessel::FrameLabeller;
+use marus::vessel::{FrameLabeller, SegmenterChoice};
 use marus_engine::compound::BackendChoice;
 use marus_engine::io::{
     ReadLimits, Sequence, SequenceFrame, frames_from_sequence, read_sequence, write_sequence,
 };
 use marus_engine::{GrayImage, Volume};
-use marus_pipeline::vessel::SegmenterParams;
 use serde_json::Value;
 use support::{marus_command, short_scenario, temp_dir, volume, voxel_difference};
 
@@ -222,7 +221,7 @@ fn lumen_points(volume: &Volume) -> Vec<nalgebra::Point3<f64>> {
 /// Whether the voxel of `volume` nearest `p` holds lumen.
 fn lumen_at(volume: &Volume, p: &nalgebra::Point3<f64>) -> bool {
     let index = volume.geometry.volume_from_reference().transform_point(p);
-    let [i, j, k] = [index.x, index.y, index.z].map(|c| c.round());
+    let [i, j, k] = [index.x, index.y, index.z].map(f64::round);
     if [i, j, k].iter().any(|c| *c < 0.0) {
         return false;
     }
@@ -275,7 +274,7 @@ fn compound_labels_a_recording_as_the_sweep_did_live_and_compounds_given_masks()
     let label_map = volume(&out.path().join("labels_label.mha"));
     assert!(label_map.voxels.iter().all(|&v| v <= 1));
     assert_eq!(
-        label_map.voxels.iter().filter(|&&v| v == 1).count(),
+        label_map.voxels.iter().map(|&v| usize::from(v)).sum::<usize>(),
         labels.voxels.iter().filter(|&&v| v >= 128).count()
     );
     assert!(surface.is_file());
@@ -302,7 +301,7 @@ fn compound_labels_a_recording_as_the_sweep_did_live_and_compounds_given_masks()
     // The same masks given as a label map sequence (0/1) compound to the same label volume, byte for byte.
     let sequence = read_sequence(&recording, &ReadLimits::default()).unwrap();
     let frames = frames_from_sequence(&sequence, None, "ImageToReference").unwrap();
-    let mut labeller = FrameLabeller::new(SegmenterParams::default());
+    let mut labeller = FrameLabeller::new(&SegmenterChoice::Classical).unwrap();
     let mut masks = Sequence::new(sequence.image_size);
     for frame in &frames {
         let mask = labeller.label(frame).unwrap();
@@ -338,4 +337,120 @@ fn compound_labels_a_recording_as_the_sweep_did_live_and_compounds_given_masks()
     );
     assert!(!ok && printed.contains("masks for"), "{printed}");
     assert!(!printed.contains("panicked"), "{printed}");
+}
+
+/// The test models of the learned segmenter, made by `pipeline/tests/onnx/make_unet.py` (Python's
+/// `onnx`, installed by `scripts/setup.sh`) into `dir`.
+#[cfg(feature = "onnx")]
+fn onnx_models(dir: &Path) {
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/pipeline/tests/onnx/make_unet.py");
+    let out = std::process::Command::new("python3")
+        .arg(script)
+        .arg(dir)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run python3 ({e}): run scripts/setup.sh"));
+    assert!(
+        out.status.success(),
+        "{script} failed (Python's numpy and onnx come with scripts/setup.sh):\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Dice of the lumen (>= half) of two label volumes on the same grid.
+#[cfg(feature = "onnx")]
+fn lumen_dice(a: &Volume, b: &Volume) -> f64 {
+    assert_eq!(a.geometry, b.geometry);
+    let (mut both, mut total) = (0usize, 0usize);
+    for (x, y) in a.voxels.iter().zip(&b.voxels) {
+        let (x, y) = (*x >= 128, *y >= 128);
+        both += usize::from(x && y);
+        total += usize::from(x) + usize::from(y);
+    }
+    2.0 * both as f64 / total.max(1) as f64
+}
+
+/// A learned segmenter (here the test models' hand-made dark-region detector, an ONNX network run by
+/// tract) in both places the lumen is segmented: offline (`marus compound --model`) it finds the lumen
+/// the classical segmenter finds, and live (`run.segmenter_model`) its label volume meets the twin's
+/// true vessel. A model file that cannot be used stops either before anything is compounded.
+#[cfg(feature = "onnx")]
+#[test]
+fn a_learned_segmenter_labels_the_vessel_offline_and_live() {
+    let models = temp_dir("marus-onnx-models-");
+    onnx_models(models.path());
+    let model = models.path().join("dark_probability.onnx");
+    let (original, _) = original_sweep();
+    let recording = original.join("recording.igs.mha");
+    let out = temp_dir("marus-onnx-labels-");
+    let compound = |name: &str, model: Option<&Path>| {
+        let mut command = marus_command();
+        command
+            .args(["compound", "--backend", "cpu", "--input"])
+            .arg(&recording)
+            .arg("--output")
+            .arg(out.path().join(format!("{name}_grey.mha")))
+            .arg("--labels")
+            .arg(out.path().join(format!("{name}.mha")));
+        if let Some(model) = model {
+            command.arg("--model").arg(model);
+        }
+        let output = command.output().unwrap();
+        (output.status.success(), support::printed(&output))
+    };
+    let (ok, printed) = compound("classical", None);
+    assert!(ok, "{printed}");
+    let (ok, printed) = compound("learned", Some(&model));
+    assert!(ok, "marus compound --model failed: {printed}");
+    eprintln!("{printed}");
+    let classical = volume(&out.path().join("classical.mha"));
+    let learned = volume(&out.path().join("learned.mha"));
+    let dice = lumen_dice(&classical, &learned);
+    eprintln!("offline: learned against classical labels, Dice {dice:.3}");
+    assert!(
+        dice >= 0.85,
+        "the learned and classical label volumes agree with Dice {dice:.3}"
+    );
+
+    let not_a_model = models.path().join("not_a_model.onnx");
+    std::fs::write(&not_a_model, "this is not ONNX").unwrap();
+    let (ok, printed) = compound("refused", Some(&not_a_model));
+    assert!(!ok && printed.contains("not_a_model.onnx"), "{printed}");
+    assert!(
+        !out.path().join("refused_grey.mha").exists(),
+        "a refused model stops the run before the grey volume"
+    );
+
+    // Live, in the sweep.
+    let live = temp_dir("marus-onnx-live-");
+    let options = TwinOptions::with_run(RunOptions {
+        backend: BackendChoice::Cpu,
+        segmenter_model: Some(model.clone()),
+        ..RunOptions::default()
+    });
+    let sweep = run_twin_sweep(short_scenario(), &options, live.path(), &mut |_, _| {}).unwrap();
+    let vessel = sweep
+        .report
+        .vessel_model
+        .as_ref()
+        .expect("the vessel was modelled");
+    let truth = vessel
+        .compensated
+        .as_ref()
+        .and_then(|c| c.truth)
+        .expect("the compensated vessel against the twin's");
+    eprintln!(
+        "live with the learned segmenter: {:?}, {truth:?}",
+        vessel.segmentation
+    );
+    assert!(truth.dice >= 0.85, "Dice {:.3}", truth.dice);
+    assert!(truth.centerline_error_mm <= 0.5, "{truth:?}");
+
+    let refused = TwinOptions::with_run(RunOptions {
+        segmenter_model: Some(not_a_model),
+        ..RunOptions::default()
+    });
+    let Err(error) = run_twin_sweep(short_scenario(), &refused, live.path(), &mut |_, _| {}) else {
+        panic!("a sweep with an unusable model does not start");
+    };
+    assert!(error.to_string().contains("segmenter_model"), "{error}");
 }

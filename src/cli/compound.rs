@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, bail};
+use marus::vessel::{FrameLabeller, SegmenterChoice, compound_labels, thresholded};
 use marus_engine::compound::{
     Accumulation, BackendChoice, CompoundConfig, CompoundJob, CompoundTimings, CompounderOptions,
     Compounding, GeometrySpec, Method, ReconstructionOverrides, compound_job, plus_reconstruction,
@@ -19,9 +20,6 @@ use marus_engine::io::{
 };
 use marus_engine::surface::isosurface;
 use marus_engine::{GrayImage, TrackedFrame, VolumeGeometry};
-use marus_pipeline::vessel::SegmenterParams;
-
-use marus::vessel::{FrameLabeller, compound_labels, thresholded};
 
 /// `marus compound --input SEQ [--config PLUS.xml] [--image-to-reference NAME] --output OUT.(mha|nrrd) ...`
 #[derive(clap::Args, Debug)]
@@ -69,6 +67,11 @@ pub struct CompoundArgs {
     /// (0-255). Their poses are those of `--input`'s frames. Needs `--labels`.
     #[arg(long, requires = "labels", value_name = "MASKS")]
     pub masks: Option<PathBuf>,
+    /// Segment the frames with a learned model, an ONNX file (a U-Net: input `[1, 1, H, W]` grey / 255,
+    /// output the lumen probability or logit per pixel; marus built with `--features onnx`) instead of
+    /// the classical segmenter. Needs `--labels`.
+    #[arg(long, requires = "labels", conflicts_with = "masks", value_name = "UNET.onnx")]
+    pub model: Option<PathBuf>,
     /// The surface of the lumen (the label volume's isosurface at half): `.vtk`, `.stl` or `.ply`, in
     /// reference mm. Needs `--labels`.
     #[arg(long, requires = "labels", value_name = "MESH")]
@@ -139,6 +142,14 @@ pub fn run(args: &CompoundArgs) -> anyhow::Result<()> {
         args.fill_holes,
         args.spacing,
     )?;
+
+    // A model is loaded before the compounding, so that a wrong file fails at once.
+    let labeller = match (&args.labels, &args.masks) {
+        (Some(_), None) => Some(FrameLabeller::new(&SegmenterChoice::from_model(
+            args.model.as_deref(),
+        ))?),
+        _ => None,
+    };
 
     let started = Instant::now();
     let sequence = read_sequence(&args.input, &ReadLimits::default())
@@ -221,7 +232,19 @@ pub fn run(args: &CompoundArgs) -> anyhow::Result<()> {
         started.elapsed().as_secs_f64()
     );
     if let Some(labels_path) = &args.labels {
-        write_labels(args, labels_path, &frames, &volume.geometry, &config, &options)?;
+        let masks = match labeller {
+            Some(labeller) => Masks::Segmented(Box::new(labeller)),
+            None => Masks::Given(args.masks.as_deref().unwrap_or(labels_path)),
+        };
+        write_labels(
+            args,
+            labels_path,
+            masks,
+            &frames,
+            &volume.geometry,
+            &config,
+            &options,
+        )?;
     }
     // One line for scripts (scripts/bench-vs-plus.sh): reading, placing and allocating; frame insertion (every frame compounded, the
     // backend idle), hole filling and read-back (the snapshot), the file write, and all of it.
@@ -233,21 +256,29 @@ pub fn run(args: &CompoundArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `--labels` (with `--masks` and `--surface`): the lumen masks, segmented or read, compounded onto the
-/// grey volume's `geometry` and written.
+/// Where the masks of `--labels` come from.
+enum Masks<'a> {
+    /// Segmented from the frames.
+    Segmented(Box<FrameLabeller>),
+    /// The sequence of `--masks`.
+    Given(&'a Path),
+}
+
+/// `--labels` (with `--surface`): the lumen masks, segmented or read, compounded onto the grey volume's
+/// `geometry` and written.
 fn write_labels(
     args: &CompoundArgs,
     labels_path: &Path,
+    masks: Masks<'_>,
     frames: &[TrackedFrame],
     geometry: &VolumeGeometry,
     config: &CompoundConfig,
     options: &CompounderOptions,
 ) -> anyhow::Result<()> {
     let started = Instant::now();
-    let (masks, source) = match &args.masks {
-        Some(path) => (read_masks(path, frames)?, format!("masks of {}", path.display())),
-        None => {
-            let mut labeller = FrameLabeller::new(SegmenterParams::default());
+    let (masks, source) = match masks {
+        Masks::Given(path) => (read_masks(path, frames)?, format!("masks of {}", path.display())),
+        Masks::Segmented(mut labeller) => {
             let masks = frames
                 .iter()
                 .map(|frame| labeller.label(frame))

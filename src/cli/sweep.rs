@@ -29,6 +29,11 @@ pub struct CommonArgs {
     /// auto | gpu | cpu [default: auto; with --config: the file's `run.backend`]
     #[arg(long)]
     pub backend: Option<String>,
+    /// The vessel's lumen segmented by a learned model, an ONNX file (a U-Net: input `[1, 1, H, W]`
+    /// grey / 255, output the lumen probability or logit per pixel; marus built with `--features onnx`)
+    /// [default: the classical segmenter; with --config: the file's `run.segmenter_model`].
+    #[arg(long, value_name = "UNET.onnx")]
+    pub model: Option<PathBuf>,
     /// No progress display.
     #[arg(long)]
     pub quiet: bool,
@@ -80,11 +85,14 @@ pub fn run_demo(args: &DemoArgs) -> anyhow::Result<()> {
 
 /// The command line's spacing, method and backend, checked (`None` where not given).
 fn overrides(common: &CommonArgs) -> anyhow::Result<RunOverrides> {
-    volume_overrides(
-        common.spacing,
-        common.method.as_deref(),
-        common.backend.as_deref(),
-    )
+    Ok(RunOverrides {
+        segmenter_model: common.model.clone(),
+        ..volume_overrides(
+            common.spacing,
+            common.method.as_deref(),
+            common.backend.as_deref(),
+        )?
+    })
 }
 
 /// The `--spacing`, `--method` and `--backend` flags, checked (`None` where not given); shared with
@@ -112,6 +120,7 @@ pub(crate) fn volume_overrides(
         spacing_mm: spacing,
         method,
         backend,
+        segmenter_model: None,
         stop: StopRequest::new(),
     })
 }

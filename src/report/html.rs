@@ -336,13 +336,13 @@ fn surface_pictures(html: &mut String, surfaces: [Option<&Mesh>; 2]) -> Result<(
         .copied()
         .filter(|m| !m.triangles.is_empty())
         .collect();
-    // Framed on the compensated surface where there is one: the broken uncompensated one is then seen
-    // at the same place and scale, pieces off to the side cut by the frame rather than shrinking it.
-    let framing: Vec<&Mesh> = match surfaces[0] {
+    // Both surfaces framed together: the broken uncompensated pieces are seen whole, where they lie
+    // against the compensated vessel. The axes are the compensated vessel's when there is one.
+    let axes: Vec<&Mesh> = match surfaces[0] {
         Some(m) if !m.triangles.is_empty() => vec![m],
         _ => present.clone(),
     };
-    let Some(cameras) = surface_view::vessel_cameras(&framing, 640, 260) else {
+    let Some(cameras) = surface_view::vessel_cameras(&axes, &present, 640, 260) else {
         return Ok(());
     };
     let _ = write!(

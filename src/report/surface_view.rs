@@ -75,7 +75,7 @@ impl Camera {
         let extent = [(high[0] - low[0]).max(1e-6), (high[1] - low[1]).max(1e-6)];
         let usable = 1.0 - 2.0 * MARGIN;
         let px_per_mm = (f64::from(width) * usable / extent[0]).min(f64::from(height) * usable / extent[1]);
-        let mid = [(low[0] + high[0]) / 2.0, (low[1] + high[1]) / 2.0];
+        let mid = [f64::midpoint(low[0], high[0]), f64::midpoint(low[1], high[1])];
         // Depth does not matter to an orthographic camera: the centre sits at the origin's depth.
         let centre = Point3::from(right * mid[0] + up * mid[1]);
         Some(Self {
@@ -107,9 +107,10 @@ impl Camera {
 }
 
 /// The two cameras of the vessel pictures ("across" and "oblique", see the module doc), on the
-/// principal axes of all the vertices of `meshes`. `None` when there are fewer than three vertices.
-pub fn vessel_cameras(meshes: &[&Mesh], width: u32, height: u32) -> Option<[Camera; 2]> {
-    let points: Vec<Vector3<f64>> = meshes
+/// principal axes of the vertices of `axes_of`, framing every vertex of `meshes`. `None` when `axes_of`
+/// has fewer than three vertices.
+pub fn vessel_cameras(axes_of: &[&Mesh], meshes: &[&Mesh], width: u32, height: u32) -> Option<[Camera; 2]> {
+    let points: Vec<Vector3<f64>> = axes_of
         .iter()
         .flat_map(|m| m.vertices_mm.iter())
         .map(|&v| Vector3::from(v))
@@ -312,15 +313,12 @@ mod tests {
     #[test]
     fn the_vessel_cameras_lay_the_long_axis_to_the_right_and_keep_one_scale_for_every_mesh() {
         let mesh = cylinder(2.0, 40.0);
-        let [across, oblique] = vessel_cameras(&[&mesh], 640, 240).expect("cameras");
+        let [across, oblique] = vessel_cameras(&[&mesh], &[&mesh], 640, 240).expect("cameras");
         assert!(across.right.x.abs() > 0.999, "right = {:?}", across.right);
         assert!(across.forward.x.abs() < 1e-3, "forward = {:?}", across.forward);
-        // Framed by its 40 mm length (plus the half-voxel of the isosurface), not its 4 mm width.
+        // Framed by its 40 mm length, not its 4 mm width.
         let expected = 640.0 * (1.0 - 2.0 * MARGIN) / 40.0;
         assert!((across.px_per_mm() - expected).abs() < 0.05 * expected);
-        // The oblique view sees the tube at an angle: a wider picture of the same tube.
-        let flat = covered(&render(&mesh, &across, [200, 40, 40]));
-        let tilted = covered(&render(&mesh, &oblique, [200, 40, 40]));
         // Tilted 30 degrees along the tube: its long axis level in the picture but foreshortened by cos 30,
         // and one end cap in sight.
         let tilt = 30f64.to_radians();
@@ -336,6 +334,6 @@ mod tests {
             vertices_mm: Vec::new(),
             triangles: Vec::new(),
         };
-        assert!(vessel_cameras(&[&nothing], 640, 240).is_none());
+        assert!(vessel_cameras(&[&nothing], &[&mesh], 640, 240).is_none());
     }
 }

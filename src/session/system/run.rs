@@ -1,7 +1,7 @@
 //! A sweep on the devices a `SYSTEM.toml` names, with the command line's overrides of its `[run]`; every
 //! role `sim` runs the twin session on the file's scenario instead.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use marus_drivers::settings::InvalidSetting;
 use marus_drivers::sim::Scenario;
@@ -24,6 +24,8 @@ pub struct RunOverrides {
     pub method: Option<Method>,
     /// Compounding backend.
     pub backend: Option<BackendChoice>,
+    /// The learned lumen segmenter's ONNX model (made absolute from the working folder).
+    pub segmenter_model: Option<PathBuf>,
     /// The operator's stop (signals), not a `[run]` setting: it comes with the command line's run.
     pub stop: StopRequest,
 }
@@ -40,6 +42,9 @@ impl RunOverrides {
         if let Some(backend) = self.backend {
             run.backend = backend;
         }
+        if let Some(model) = &self.segmenter_model {
+            run.segmenter_model = Some(std::path::absolute(model).unwrap_or_else(|_| model.clone()));
+        }
     }
 }
 
@@ -52,9 +57,10 @@ pub fn run_system(
     progress: &mut dyn FnMut(&SweepController, f64),
 ) -> Result<SessionOutcome, SessionError> {
     let mut config = SystemConfig::from_file(config_path)?;
+    let dir = config_path.parent().unwrap_or_else(|| Path::new("."));
+    config.run.resolve_paths(dir);
     overrides.apply(&mut config.run);
     config.validate(config_path)?;
-    let dir = config_path.parent().unwrap_or_else(|| Path::new("."));
     if config.all_sim() == Some(true) {
         return run_sim(&config, dir, &overrides.stop, out_dir, progress);
     }
