@@ -2,8 +2,8 @@
 # Builds the marus Python wheel (python/, maturin) and runs its pytest suite (python/tests) against
 # the installed wheel and the `marus` CLI built by cargo.
 #
-# - Installs what is missing with pip (maturin, numpy, pytest, SimpleITK, pynrrd, vtk; with
-#   --break-system-packages where Debian's pip refuses a plain install).
+# - Installs what is missing with pip (maturin, numpy, pytest, SimpleITK, pynrrd, vtk, dask[distributed],
+#   pandas, pyarrow; with --break-system-packages where Debian's pip refuses a plain install).
 # - Builds with cargo's dev profile (dependencies at opt-level 3, marus at 1, as the workspace
 #   configures it) into the same target directory as `cargo test --workspace`, so after
 #   scripts/test.sh only the binding and what its narrower feature set changes (pyo3, numpy, the
@@ -27,8 +27,9 @@ step() { printf '\n==> %s\n' "$*"; }
 
 step "python tools"
 missing=()
-for package in maturin numpy pytest SimpleITK pynrrd vtk; do
+for package in maturin numpy pytest SimpleITK pynrrd vtk "dask[distributed]" pandas pyarrow; do
   module=$package
+  [ "$package" = "dask[distributed]" ] && module=distributed
   [ "$package" = pynrrd ] && module=nrrd
   [ "$package" = vtk ] && module=vtkmodules.vtkIOLegacy
   if [ "$package" = maturin ]; then

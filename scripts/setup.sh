@@ -13,7 +13,7 @@ APT_PACKAGES=(
   libopencv-dev                                         # the `opencv` feature (chessboard / ArUco detection)
   python3 python3-pip python3-venv
 )
-PIP_PACKAGES=(pyigtl SimpleITK pynrrd maturin numpy pytest vtk onnx)
+PIP_PACKAGES=(pyigtl SimpleITK pynrrd maturin numpy pytest vtk onnx "dask[distributed]" pandas pyarrow)
 
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
@@ -30,7 +30,7 @@ PY=${PYTHON:-python3}
 pip_missing=()
 for p in "${PIP_PACKAGES[@]}"; do
   mod=$p
-  case "$p" in SimpleITK) mod=SimpleITK ;; pynrrd) mod=nrrd ;; vtk) mod=vtkmodules.vtkIOLegacy ;; esac
+  case "$p" in SimpleITK) mod=SimpleITK ;; pynrrd) mod=nrrd ;; vtk) mod=vtkmodules.vtkIOLegacy ;; "dask[distributed]") mod=distributed ;; esac
   "$PY" -c "import $mod" 2>/dev/null || pip_missing+=("$p")
 done
 if ((${#pip_missing[@]})); then

@@ -34,6 +34,8 @@ enum Command {
     Recover(cli::recover::RecoverArgs),
     /// Run one of the paper's experiments on the digital twin (`motion`: Sec. III-B).
     Experiment(cli::experiment::ExperimentArgs),
+    /// Compound many recordings with many settings (a study file), restartable; rows in results.csv.
+    Study(cli::study::StudyArgs),
 }
 
 /// Mesa's Vulkan device-selection layer (loaded implicitly with lavapipe) tries to reach a Wayland
@@ -61,5 +63,6 @@ fn main() -> anyhow::Result<()> {
         Command::Live(args) => cli::live::run(&args),
         Command::Recover(args) => cli::recover::run(&args),
         Command::Experiment(args) => cli::experiment::run(&args),
+        Command::Study(args) => cli::study::run(&args),
     }
 }

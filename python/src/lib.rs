@@ -10,6 +10,7 @@
 //!    read_volume / Volume.write (.mha, .nrrd)          compare(a, b) -> Comparison
 //!    segment(frames) -> (masks, confidence)   isosurface(volume) -> (vertices, faces), a .vtk/.stl/.ply mesh
 //!    plan(rgb, depth, ir, intrinsics) -> Plan   register_markers -> Registration   calibrate_points -> Calibration
+//!    study_jobs / run_study_job / write_study_results: the jobs of a study for marus.study (local or Dask)
 //! ```
 //!
 //! Rules at this boundary: errors are converted once (`errors`); arguments are checked and borrowed
@@ -29,6 +30,7 @@ mod comparison;
 mod compounding;
 mod errors;
 mod pipeline;
+mod study;
 mod sweep;
 mod vessel;
 mod volume;
@@ -57,6 +59,9 @@ fn _marus(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(pipeline::register_markers, m)?)?;
     m.add_function(wrap_pyfunction!(pipeline::calibrate_points, m)?)?;
     m.add_function(wrap_pyfunction!(pipeline::synthetic_frame, m)?)?;
+    m.add_function(wrap_pyfunction!(study::study_jobs, m)?)?;
+    m.add_function(wrap_pyfunction!(study::run_study_job, m)?)?;
+    m.add_function(wrap_pyfunction!(study::write_study_results, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -7,4 +7,5 @@ pub mod live;
 pub mod plan;
 pub mod recover;
 pub mod register;
+pub mod study;
 pub mod sweep;
