@@ -15,7 +15,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-ALL=(metafile nrrd plus_config igtl_message scenario system_config plan_input register_input calibrate_input)
+ALL=(metafile nrrd plus_config igtl_message scenario system_config study_file plan_input register_input calibrate_input)
 usage() { echo "usage: scripts/fuzz.sh SECONDS [TARGET...]  (targets: ${ALL[*]})" >&2; exit 2; }
 [ $# -ge 1 ] && [[ $1 =~ ^[0-9]+$ ]] || usage
 seconds=$1
@@ -72,6 +72,7 @@ write_seeds() {
       # The README's scenario example (the ```toml block under "Scenario files").
       awk '/^## Scenario files/ {s = 1} s && /^```toml/ {c = 1; next} c && /^```/ {exit} c' README.md >"$dir/readme.toml" ;;
     system_config) cp docs/SYSTEM.example.toml "$dir/SYSTEM.example.toml" ;;
+    study_file) cp docs/STUDY.example.toml "$dir/STUDY.example.toml" ;;
   esac
 }
 

@@ -270,7 +270,7 @@ fn a_reference_volume_per_input_is_compared_with_plus_regression_tolerance() {
     assert_eq!(row[column("status")], "done", "{row:?}");
     assert!(row[column("reference")].ends_with("references/spine.mha"));
     let within: f64 = row[column("within_2_all")].parse().unwrap();
-    assert!(within >= 0.99, "{:.4} of the voxels within +-2 of PLUS's", within);
+    assert!(within >= 0.99, "{within:.4} of the voxels within +-2 of PLUS's");
     let mae: f64 = row[column("mae")].parse().unwrap();
     assert!(mae < 1.0, "MAE {mae} grey levels against PLUS's volume");
 }

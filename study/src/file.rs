@@ -154,11 +154,17 @@ impl StudyFile {
             path: path.to_path_buf(),
             source,
         })?;
+        Self::from_toml_str(&text, path)
+    }
+
+    /// Parses and checks `text`, the study file at `path` (its folder starts the relative paths; no
+    /// file is read).
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, StudyError> {
         let invalid = |problem: String| StudyError::Invalid {
             path: path.to_path_buf(),
             problem,
         };
-        let mut study: StudyFile = toml::from_str(&text).map_err(|e| invalid(e.to_string()))?;
+        let mut study: StudyFile = toml::from_str(text).map_err(|e| invalid(e.to_string()))?;
         study.dir = path.parent().unwrap_or_else(|| Path::new(".")).to_path_buf();
         study.path = path.to_path_buf();
         if study.inputs.is_empty() {
@@ -369,4 +375,49 @@ pub(super) fn hash_file(path: &Path) -> Result<String, StudyError> {
         source,
     })?;
     Ok(format!("{:x}", hasher.finalize()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The documented example is a valid study: 2 methods x 1 accumulation x 2 spacings x 2 hole
+    /// fillings x 1 backend, and its reference setting.
+    #[test]
+    fn the_documented_example_reads_and_expands_its_grid() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/STUDY.example.toml");
+        let study = StudyFile::read(&path).unwrap_or_else(|e| panic!("{e}"));
+        let settings = study.settings();
+        assert_eq!(settings.len(), 8);
+        assert_eq!(settings[0].name(), "pnn-order-free-0.5mm-cpu");
+        assert_eq!(settings[7].name(), "linear-order-free-1mm-holes-cpu");
+        let reference = study.reference().unwrap_or_else(|| panic!("a reference setting"));
+        assert!(settings.contains(&reference));
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_are_named() {
+        let path = Path::new("STUDY.toml");
+        for (text, expected) in [
+            (
+                "output = \"o\"\n[[input]]\npaths = [\"a\"]\n[settings]\nmethods = [\"pnn\"]\n",
+                "methods",
+            ),
+            (
+                "output = \"o\"\n[[input]]\npaths = [\"a\"]\n[settings]\nbackend = [\"tpu\"]\n",
+                "settings.backend",
+            ),
+            (
+                "output = \"o\"\n[[input]]\npaths = [\"a\"]\n[settings]\nspacing_mm = [0.0]\n",
+                "spacing_mm",
+            ),
+            ("output = \"o\"\n[[input]]\npaths = []\n", "paths"),
+        ] {
+            let error = StudyFile::from_toml_str(text, path)
+                .map(|_| ())
+                .unwrap_err()
+                .to_string();
+            assert!(error.contains(expected), "{text:?}: {error}");
+        }
+    }
 }
