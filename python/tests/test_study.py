@@ -1,5 +1,5 @@
-"""Compounding studies from Python: a study of three inputs (PLUS's spine recording, a copy of it and a
-corrupt file) times four settings on a Dask LocalCluster of two workers gives the same rows and the same
+"""Compounding studies from Python: a study of three inputs (PLUS's spine recording, a sequence generated
+from it and a corrupt file) times four settings on a Dask LocalCluster of two workers gives the same rows and the same
 volumes, byte for byte, as the local runner and as `marus compound` per job; a worker killed during the
 study still leaves every job done; the corrupt input gives its error rows and the others finish."""
 
@@ -23,9 +23,16 @@ NN_MEAN = "config/PlusDeviceSet_VolumeReconstructionOnly_SpinePhantom_NN_MEAN.xm
 
 def make_study(folder: pathlib.Path, plus_dir: pathlib.Path, output: str, spacings=(1.0, 2.0)) -> pathlib.Path:
     folder.mkdir(parents=True, exist_ok=True)
-    for name in ("spine.igs.mha", "spine_copy.igs.mha"):
-        if not (folder / name).exists():
-            shutil.copy(plus_dir / "SpinePhantomFreehand.igs.mha", folder / name)
+    spine = (plus_dir / "SpinePhantomFreehand.igs.mha").read_bytes()
+    (folder / "spine.igs.mha").write_bytes(spine)
+    # A generated sequence: the same recording with the tracker lost on every odd frame (those frames are
+    # not compounded, so its volumes differ from the spine's).
+    generated = spine
+    for frame in range(1, 21, 2):
+        field = f"Seq_Frame{frame:04d}_ProbeToTrackerTransformStatus = OK".encode()
+        assert field in generated
+        generated = generated.replace(field, field[:-2] + b"INVALID", 1)
+    (folder / "spine_odd.igs.mha").write_bytes(generated)
     (folder / "broken.igs.mha").write_text("ObjectType = Image\nNDims = 3\nDimSize = 4 4\n")
     shutil.copy(plus_dir / NN_MEAN, folder / "config.xml")
     study = folder / f"{output}.toml"
@@ -75,6 +82,12 @@ def test_a_study_on_dask_matches_the_local_runner_and_marus_compound(tmp_path, p
             check=True, capture_output=True,
         )
         assert a == cli_out.read_bytes(), f"{row['input']} {row['setting']}: not marus compound's volume"
+    by_input = {(r["input"], r["setting"]): r for r in done}
+    for (name, setting), row in by_input.items():
+        if name == "spine_odd":
+            spine = by_input[("spine", setting)]
+            assert row["frames_compounded"] < spine["frames_compounded"], setting
+            assert (tmp_path / "dask" / row["volume"]).read_bytes() != (tmp_path / "dask" / spine["volume"]).read_bytes()
     assert (tmp_path / "dask" / "results.csv").read_text().count("\n") == 13
     assert (tmp_path / "dask" / "results.parquet").is_file()
 
