@@ -286,7 +286,7 @@ impl IgtlServer {
 
     /// Connections closed on accept because [`ServerOptions::max_clients`] were connected.
     pub fn refused_clients(&self) -> u64 {
-        self.shared.refused_clients.load(Ordering::Relaxed)
+        self.shared.refused_clients.load(Ordering::SeqCst)
     }
 
     /// Bytes queued for all clients and not yet written to their sockets (a message shared by several
@@ -402,9 +402,10 @@ fn accept_loop(listener: &TcpListener, shared: &Arc<Shared>) {
     while !shared.stop.load(Ordering::SeqCst) {
         match listener.accept() {
             Ok((stream, _)) if shared.clients().len() >= shared.options.max_clients => {
-                // Refused at once: a flood of connections must not become a flood of threads.
+                // Refused at once: a flood of connections must not become a flood of threads. Counted
+                // before the close, so that whoever sees the connection closed also sees it counted.
+                shared.refused_clients.fetch_add(1, Ordering::SeqCst);
                 let _ = stream.shutdown(Shutdown::Both);
-                shared.refused_clients.fetch_add(1, Ordering::Relaxed);
             }
             Ok((stream, peer)) => {
                 let id = next_id;
