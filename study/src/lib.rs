@@ -28,6 +28,7 @@ pub use job::{Job, JobStatus, Row, Setting, run_job};
 pub use results::{RESULTS_COLUMNS, read_rows, write_results};
 
 use std::path::Path;
+use std::sync::{Mutex, PoisonError};
 
 /// Runs every job of `jobs` not already done in `output`, with at most `workers` CPU jobs at a time
 /// and one job at a time that may use the GPU (backend `gpu` or `auto`), each through `run` (the CLI
@@ -49,41 +50,29 @@ pub fn run_local(
     let (first, rest): (Vec<usize>, Vec<usize>) = pending.iter().partition(|&&i| jobs[i].is_reference);
     for wave in [first, rest] {
         let (gpu, cpu): (Vec<usize>, Vec<usize>) = wave.iter().partition(|&&i| jobs[i].setting.may_use_gpu());
-        let next_cpu = std::sync::Mutex::new(cpu.into_iter());
-        let finished = std::sync::Mutex::new(Vec::new());
+        let (gpu, cpu) = (Mutex::new(gpu.into_iter()), Mutex::new(cpu.into_iter()));
+        let finished = Mutex::new(Vec::new());
+        // A lane takes the next job of its queue until it is empty: one lane for the GPU queue, as
+        // many as the workers for the CPU queue.
+        let lane = |queue: &Mutex<std::vec::IntoIter<usize>>| {
+            loop {
+                let next = queue.lock().unwrap_or_else(PoisonError::into_inner).next();
+                let Some(i) = next else { break };
+                let row = run(&jobs[i]);
+                progress(&row, false);
+                finished
+                    .lock()
+                    .unwrap_or_else(PoisonError::into_inner)
+                    .push((i, row));
+            }
+        };
         std::thread::scope(|scope| {
-            scope.spawn(|| {
-                for i in gpu {
-                    let row = run(&jobs[i]);
-                    progress(&row, false);
-                    finished
-                        .lock()
-                        .unwrap_or_else(std::sync::PoisonError::into_inner)
-                        .push((i, row));
-                }
-            });
+            scope.spawn(|| lane(&gpu));
             for _ in 0..workers.max(1) {
-                scope.spawn(|| {
-                    loop {
-                        let next = next_cpu
-                            .lock()
-                            .unwrap_or_else(std::sync::PoisonError::into_inner)
-                            .next();
-                        let Some(i) = next else { break };
-                        let row = run(&jobs[i]);
-                        progress(&row, false);
-                        finished
-                            .lock()
-                            .unwrap_or_else(std::sync::PoisonError::into_inner)
-                            .push((i, row));
-                    }
-                });
+                scope.spawn(|| lane(&cpu));
             }
         });
-        for (i, row) in finished
-            .into_inner()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-        {
+        for (i, row) in finished.into_inner().unwrap_or_else(PoisonError::into_inner) {
             rows[i] = Some(row);
         }
     }
