@@ -327,7 +327,8 @@ fn compound_labels_a_recording_as_the_sweep_did_live_and_compounds_given_masks()
         "{differing} voxels differ by up to {largest} grey levels"
     );
 
-    // A mask sequence that does not fit the recording is refused, naming the problem.
+    // A mask sequence that does not fit the recording is refused, naming the problem, before any
+    // volume is written.
     masks.frames.pop();
     write_sequence(&masks_path, &masks, true).unwrap();
     let (ok, printed) = compound(
@@ -337,6 +338,12 @@ fn compound_labels_a_recording_as_the_sweep_did_live_and_compounds_given_masks()
     );
     assert!(!ok && printed.contains("masks for"), "{printed}");
     assert!(!printed.contains("panicked"), "{printed}");
+    for written in ["grey3.mha", "labels3.mha"] {
+        assert!(
+            !out.path().join(written).exists(),
+            "{written} was written for a refused mask sequence"
+        );
+    }
 }
 
 /// The test models of the learned segmenter, made by `pipeline/tests/onnx/make_unet.py` (Python's

@@ -33,9 +33,9 @@ use marus_engine::compound::{
     Accumulation, BackendChoice, CompoundConfig, CompoundError, CompoundJob, CompoundResult, CompoundStats,
     Compounder as EngineCompounder, CompounderOptions, Compounding, DEFAULT_ACCUMULATION,
     DEFAULT_HOLE_FILLING, FanMask, FramePlacement, FrameSource, GeometrySpec, HoleFillingElement, Method,
-    PixelMask, ReconstructionOverrides, compound_job, plus_reconstruction,
+    PixelMask, PlusFileReconstruction, ReconstructionOverrides, compound_job, reconstruction_from_file,
 };
-use marus_engine::io::{ReadLimits, frames_from_sequence, read_plus_config, read_sequence};
+use marus_engine::io::{ReadLimits, frames_from_sequence, read_sequence};
 use marus_engine::{GrayImage, TrackedFrame, VolumeGeometry};
 use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector3};
 use numpy::PyUntypedArrayMethods;
@@ -676,17 +676,10 @@ pub fn compound_plus(
     let backend = parse_backend(backend)?;
     let (result, config) = py
         .detach(move || -> Result<_, Error> {
-            let plus = read_plus_config(&config_path)?;
-            let reconstruction = plus.reconstruction.as_ref().ok_or_else(|| {
-                Error::Config(format!(
-                    "{}: no VolumeReconstruction element",
-                    config_path.display()
-                ))
-            })?;
-            let (config, spec) = plus_reconstruction(Some(reconstruction), &overrides)
-                .map_err(|e| Error::Config(format!("{}: {e}", config_path.display())))?;
+            let PlusFileReconstruction { plus, config, spec } =
+                reconstruction_from_file(Some(&config_path), &overrides)?;
             let sequence = read_sequence(&sequence_path, &ReadLimits::default())?;
-            let frames = frames_from_sequence(&sequence, Some(&plus), image_to_reference)?;
+            let frames = frames_from_sequence(&sequence, plus.as_ref(), image_to_reference)?;
             drop(sequence);
             let options = CompounderOptions {
                 backend,

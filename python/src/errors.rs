@@ -14,7 +14,9 @@
 use std::io::ErrorKind;
 
 use marus_engine::compare::CompareError;
-use marus_engine::compound::{CompoundError as EngineCompoundError, ConfigError as EngineConfigError};
+use marus_engine::compound::{
+    CompoundError as EngineCompoundError, ConfigError as EngineConfigError, ReconstructionFileError,
+};
 use marus_engine::io::IoError;
 use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyPermissionError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
@@ -65,6 +67,22 @@ impl From<IoError> for Error {
 impl From<EngineCompoundError> for Error {
     fn from(e: EngineCompoundError) -> Self {
         Self::Compound(Box::new(e))
+    }
+}
+
+impl From<ReconstructionFileError> for Error {
+    fn from(e: ReconstructionFileError) -> Self {
+        match e {
+            // The reading error keeps its own exception type; it already names the file.
+            ReconstructionFileError::Read { source, .. } => Self::Io(source),
+            other => {
+                let mut message = other.to_string();
+                if let Some(cause) = std::error::Error::source(&other) {
+                    message = format!("{message}: {cause}");
+                }
+                Self::Config(message)
+            }
+        }
     }
 }
 

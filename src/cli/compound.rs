@@ -12,11 +12,12 @@ use anyhow::{Context, bail};
 use marus::vessel::{FrameLabeller, SegmenterChoice, compound_labels, thresholded};
 use marus_engine::compound::{
     Accumulation, BackendChoice, CompoundConfig, CompoundJob, CompoundTimings, CompounderOptions,
-    Compounding, GeometrySpec, Method, ReconstructionOverrides, compound_job, plus_reconstruction,
+    Compounding, Method, PlusFileReconstruction, ReconstructionOverrides, compound_job,
+    reconstruction_from_file,
 };
 use marus_engine::io::{
-    PlusConfig, ReadLimits, UsImageOrientation, VolumeWriteOptions, frames_from_sequence, read_plus_config,
-    read_sequence, write_mesh, write_volume,
+    ReadLimits, UsImageOrientation, VolumeWriteOptions, frames_from_sequence, read_sequence, write_mesh,
+    write_volume,
 };
 use marus_engine::surface::isosurface;
 use marus_engine::{GrayImage, TrackedFrame, VolumeGeometry};
@@ -78,18 +79,8 @@ pub struct CompoundArgs {
     pub surface: Option<PathBuf>,
 }
 
-/// The compounding parameters and the output-geometry rule of a PLUS config and the flags (each flag
-/// overriding its PLUS counterpart). Shared with `marus live`.
-pub(crate) struct Reconstruction {
-    /// The PLUS config, when given.
-    pub plus: Option<PlusConfig>,
-    /// Compounding parameters.
-    pub config: CompoundConfig,
-    /// The output geometry rule.
-    pub spec: GeometrySpec,
-}
-
-/// Reads `config_path` (if any) and applies the flags; see [`Reconstruction`].
+/// Reads `config_path` (if any) and applies the flags, each overriding its PLUS counterpart. Shared
+/// with `marus live`.
 pub(crate) fn reconstruction(
     config_path: Option<&Path>,
     method: Option<&str>,
@@ -97,16 +88,7 @@ pub(crate) fn reconstruction(
     accumulation: Option<&str>,
     fill_holes: bool,
     spacing: Option<f64>,
-) -> anyhow::Result<Reconstruction> {
-    let plus = config_path
-        .map(|p| read_plus_config(p).with_context(|| format!("reading config {}", p.display())))
-        .transpose()?;
-    let reconstruction = plus.as_ref().and_then(|p| p.reconstruction.as_ref());
-    if let (Some(path), None) = (config_path, reconstruction) {
-        bail!("{}: no VolumeReconstruction element", path.display());
-    }
-
-    // The override rule lives in the engine so that Python's `compound_plus` applies the same one.
+) -> anyhow::Result<PlusFileReconstruction> {
     let overrides = ReconstructionOverrides {
         method: method
             .map(|m| Method::parse(m).with_context(|| format!("--method {m:?}: expected pnn, linear or vnn")))
@@ -126,15 +108,13 @@ pub(crate) fn reconstruction(
         fill_holes,
         spacing_mm: spacing,
     };
-    let (config, spec) =
-        plus_reconstruction(reconstruction, &overrides).with_context(|| format!("config {config_path:?}"))?;
-    Ok(Reconstruction { plus, config, spec })
+    Ok(reconstruction_from_file(config_path, &overrides)?)
 }
 
 pub fn run(args: &CompoundArgs) -> anyhow::Result<()> {
     let backend = BackendChoice::parse(&args.backend)
         .with_context(|| format!("--backend {:?}: expected auto, gpu or cpu", args.backend))?;
-    let Reconstruction { plus, config, spec } = reconstruction(
+    let PlusFileReconstruction { plus, config, spec } = reconstruction(
         args.config.as_deref(),
         args.method.as_deref(),
         args.compounding.as_deref(),
@@ -143,7 +123,7 @@ pub fn run(args: &CompoundArgs) -> anyhow::Result<()> {
         args.spacing,
     )?;
 
-    // A model is loaded before the compounding, so that a wrong file fails at once.
+    // A model is loaded before the sequence is read, so that a wrong file fails at once.
     let labeller = match (&args.labels, &args.masks) {
         (Some(_), None) => Some(FrameLabeller::new(&SegmenterChoice::from_model(
             args.model.as_deref(),
@@ -158,6 +138,16 @@ pub fn run(args: &CompoundArgs) -> anyhow::Result<()> {
     let frames = frames_from_sequence(&sequence, plus.as_ref(), transform)
         .with_context(|| format!("placing the frames of {} with {transform}", args.input.display()))?;
     drop(sequence);
+    // Given masks are read before compounding, so that a bad mask sequence fails before any volume
+    // is written.
+    let masks = match (&args.labels, &args.masks, labeller) {
+        (Some(_), Some(path), _) => Some(Masks::Given {
+            images: read_masks(path, &frames)?,
+            path,
+        }),
+        (Some(_), None, Some(labeller)) => Some(Masks::Segmented(Box::new(labeller))),
+        _ => None,
+    };
 
     let options = CompounderOptions {
         backend,
@@ -231,11 +221,7 @@ pub fn run(args: &CompoundArgs) -> anyhow::Result<()> {
         stats.frames_accepted as f64 / seconds.max(1e-9),
         started.elapsed().as_secs_f64()
     );
-    if let Some(labels_path) = &args.labels {
-        let masks = match labeller {
-            Some(labeller) => Masks::Segmented(Box::new(labeller)),
-            None => Masks::Given(args.masks.as_deref().unwrap_or(labels_path)),
-        };
+    if let (Some(labels_path), Some(masks)) = (&args.labels, masks) {
         write_labels(
             args,
             labels_path,
@@ -260,8 +246,13 @@ pub fn run(args: &CompoundArgs) -> anyhow::Result<()> {
 enum Masks<'a> {
     /// Segmented from the frames.
     Segmented(Box<FrameLabeller>),
-    /// The sequence of `--masks`.
-    Given(&'a Path),
+    /// The sequence of `--masks`, read.
+    Given {
+        /// One mask per frame.
+        images: Vec<GrayImage>,
+        /// Where they were read from.
+        path: &'a Path,
+    },
 }
 
 /// `--labels` (with `--surface`): the lumen masks, segmented or read, compounded onto the grey volume's
@@ -277,7 +268,7 @@ fn write_labels(
 ) -> anyhow::Result<()> {
     let started = Instant::now();
     let (masks, source) = match masks {
-        Masks::Given(path) => (read_masks(path, frames)?, format!("masks of {}", path.display())),
+        Masks::Given { images, path } => (images, format!("masks of {}", path.display())),
         Masks::Segmented(mut labeller) => {
             let masks = frames
                 .iter()

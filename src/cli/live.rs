@@ -36,10 +36,10 @@ use marus_drivers::igtl::{
 };
 use marus_drivers::{Clock, SystemClock, UltrasoundSource};
 use marus_engine::TrackedFrame;
-use marus_engine::compound::{BackendChoice, CompounderOptions, GrowingVolume};
+use marus_engine::compound::{BackendChoice, CompounderOptions, GrowingVolume, PlusFileReconstruction};
 use marus_engine::io::{TransformName, VolumeWriteOptions, write_volume};
 
-use crate::cli::compound::{Reconstruction, reconstruction};
+use crate::cli::compound::reconstruction;
 
 /// `marus live --connect HOST:PORT --output OUT.mha (--frames N | --seconds S) ...`
 #[derive(clap::Args, Debug)]
@@ -147,7 +147,7 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<()> {
     };
     let backend = BackendChoice::parse(&args.backend)
         .with_context(|| format!("--backend {:?}: expected auto, gpu or cpu", args.backend))?;
-    let Reconstruction { plus, config, spec } =
+    let PlusFileReconstruction { plus, config, spec } =
         reconstruction(args.config.as_deref(), None, None, None, false, args.spacing)?;
     let options = CompounderOptions {
         backend,

@@ -7,12 +7,11 @@ use std::time::Instant;
 use anyhow::Context as _;
 use marus_engine::compare::{CompareGrid, CompareOptions, compare};
 use marus_engine::compound::{
-    Accumulation, BackendChoice, CompoundJob, CompounderOptions, Compounding, Method,
-    ReconstructionOverrides, compound_job, plus_reconstruction,
+    Accumulation, BackendChoice, CompoundJob, CompounderOptions, Compounding, Method, PlusFileReconstruction,
+    ReconstructionOverrides, compound_job, reconstruction_from_file,
 };
 use marus_engine::io::{
-    ReadLimits, VolumeWriteOptions, frames_from_sequence, read_plus_config, read_sequence, read_volume,
-    write_volume,
+    ReadLimits, VolumeWriteOptions, frames_from_sequence, read_sequence, read_volume, write_volume,
 };
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -321,15 +320,6 @@ pub fn run_job(job: &Job, output: &Path) -> Row {
 
 fn compound_into(job: &Job, output: &Path, started: Instant) -> anyhow::Result<Row> {
     let s = &job.setting;
-    let plus = job
-        .config
-        .as_deref()
-        .map(|p| read_plus_config(p).with_context(|| format!("reading config {}", p.display())))
-        .transpose()?;
-    let reconstruction = plus.as_ref().and_then(|p| p.reconstruction.as_ref());
-    if let (Some(path), None) = (&job.config, reconstruction) {
-        anyhow::bail!("{}: no VolumeReconstruction element", path.display());
-    }
     // The setting is validated when the study is read; the same rule as `marus compound`'s flags.
     let overrides = ReconstructionOverrides {
         method: s.method.as_deref().and_then(Method::parse),
@@ -338,7 +328,8 @@ fn compound_into(job: &Job, output: &Path, started: Instant) -> anyhow::Result<R
         fill_holes: s.fill_holes,
         spacing_mm: s.spacing_mm,
     };
-    let (config, spec) = plus_reconstruction(reconstruction, &overrides)?;
+    let PlusFileReconstruction { plus, config, spec } =
+        reconstruction_from_file(job.config.as_deref(), &overrides)?;
     let backend = BackendChoice::parse(&s.backend).unwrap_or_default();
     let sequence = read_sequence(&job.input, &ReadLimits::default())
         .with_context(|| format!("reading sequence {}", job.input.display()))?;

@@ -68,7 +68,8 @@ pub use job::{
 };
 pub use params::FrameSkip;
 pub use plus::{
-    DEFAULT_HOLE_FILLING, DEFAULT_SPACING_MM, ReconstructionOverrides, plus_geometry, plus_reconstruction,
+    DEFAULT_HOLE_FILLING, DEFAULT_SPACING_MM, PlusFileReconstruction, ReconstructionFileError,
+    ReconstructionOverrides, plus_geometry, plus_reconstruction, reconstruction_from_file,
 };
 
 use crate::backend::{Backend, BackendInfo, Dispatch, FrameSlot, Kernels};

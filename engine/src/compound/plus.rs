@@ -6,10 +6,12 @@ use super::config::{
     Accumulation, CompoundConfig, Compounding, ConfigError, DEFAULT_ACCUMULATION, FanMask,
     HoleFillingElement, Method, PixelMask, PlusOptimization,
 };
+use std::path::{Path, PathBuf};
+
 use crate::geometry::VolumeGeometry;
 use crate::io::{
-    CompoundingMode, HoleFillingType, Interpolation, Optimization, PlusHoleFillingElement,
-    PlusReconstructionConfig,
+    CompoundingMode, HoleFillingType, Interpolation, IoError, Optimization, PlusConfig,
+    PlusHoleFillingElement, PlusReconstructionConfig, read_plus_config,
 };
 
 impl CompoundConfig {
@@ -225,6 +227,86 @@ pub fn plus_reconstruction(
     Ok((config, spec))
 }
 
+/// A reconstruction set up from a PLUS config file (or from the defaults without one): the file
+/// itself, whose transforms place the frames, and the parameters with the overrides applied.
+#[derive(Debug, Clone)]
+pub struct PlusFileReconstruction {
+    /// The config file read; `None` without one.
+    pub plus: Option<PlusConfig>,
+    /// The compounding parameters.
+    pub config: CompoundConfig,
+    /// The output geometry rule.
+    pub spec: GeometrySpec,
+}
+
+/// Why a PLUS config file gave no reconstruction.
+#[derive(Debug, thiserror::Error)]
+pub enum ReconstructionFileError {
+    /// The file could not be read or parsed.
+    #[error("reading config {}", path.display())]
+    Read {
+        /// The config file.
+        path: PathBuf,
+        /// What went wrong (boxed: the reading error is large, and errors are the rare path).
+        #[source]
+        source: Box<IoError>,
+    },
+    /// The file has no `VolumeReconstruction` element to compound with.
+    #[error("{}: no VolumeReconstruction element", path.display())]
+    NoReconstruction {
+        /// The config file.
+        path: PathBuf,
+    },
+    /// Its element (with the overrides) asks for something the engine refuses.
+    #[error("config {}", path.display())]
+    Config {
+        /// The config file.
+        path: PathBuf,
+        /// What is refused.
+        #[source]
+        source: ConfigError,
+    },
+    /// The overrides alone (no config file) are refused.
+    #[error(transparent)]
+    Overrides(#[from] ConfigError),
+}
+
+/// Reads `config_path` (if given) and applies [`plus_reconstruction`]: the one way `marus compound
+/// --config`, studies and Python's `compound_plus` go from a file to a reconstruction.
+pub fn reconstruction_from_file(
+    config_path: Option<&Path>,
+    overrides: &ReconstructionOverrides,
+) -> Result<PlusFileReconstruction, ReconstructionFileError> {
+    let Some(path) = config_path else {
+        let (config, spec) = plus_reconstruction(None, overrides)?;
+        return Ok(PlusFileReconstruction {
+            plus: None,
+            config,
+            spec,
+        });
+    };
+    let plus = read_plus_config(path).map_err(|source| ReconstructionFileError::Read {
+        path: path.to_path_buf(),
+        source: Box::new(source),
+    })?;
+    let Some(reconstruction) = plus.reconstruction.as_ref() else {
+        return Err(ReconstructionFileError::NoReconstruction {
+            path: path.to_path_buf(),
+        });
+    };
+    let (config, spec) = plus_reconstruction(Some(reconstruction), overrides).map_err(|source| {
+        ReconstructionFileError::Config {
+            path: path.to_path_buf(),
+            source,
+        }
+    })?;
+    Ok(PlusFileReconstruction {
+        plus: Some(plus),
+        config,
+        spec,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -289,5 +371,69 @@ mod tests {
             ..ReconstructionOverrides::default()
         };
         assert!(plus_reconstruction(None, &vnn_max).is_err());
+    }
+
+    /// A config file gives the element's reconstruction with the file kept for its transforms; a file
+    /// that is missing, has no reconstruction element, or asks for what the engine refuses names
+    /// itself and the problem.
+    #[test]
+    fn a_config_file_gives_its_reconstruction_or_names_its_problem() {
+        let dir = tempfile::tempdir().unwrap();
+        let write = |name: &str, body: &str| {
+            let path = dir.path().join(name);
+            std::fs::write(&path, body).unwrap();
+            path
+        };
+        let good = write(
+            "good.xml",
+            r#"<PlusConfiguration version="2.1">
+  <VolumeReconstruction OutputSpacing="0.8 0.8 0.8" Interpolation="LINEAR" CompoundingMode="MAXIMUM" />
+</PlusConfiguration>"#,
+        );
+        let read = reconstruction_from_file(Some(&good), &ReconstructionOverrides::default()).unwrap();
+        assert!(read.plus.is_some());
+        assert_eq!(
+            (read.config.method, read.config.compounding),
+            (Method::Linear, Compounding::Maximum)
+        );
+        let bare = reconstruction_from_file(None, &ReconstructionOverrides::default()).unwrap();
+        assert!(bare.plus.is_none());
+        assert_eq!(bare.config, CompoundConfig::default());
+
+        let missing = dir.path().join("missing.xml");
+        let error =
+            reconstruction_from_file(Some(&missing), &ReconstructionOverrides::default()).unwrap_err();
+        assert!(
+            matches!(error, ReconstructionFileError::Read { .. })
+                && error.to_string().contains("missing.xml"),
+            "{error}"
+        );
+        let no_element = write(
+            "devices.xml",
+            r#"<PlusConfiguration version="2.1"><DataCollection /></PlusConfiguration>"#,
+        );
+        let error =
+            reconstruction_from_file(Some(&no_element), &ReconstructionOverrides::default()).unwrap_err();
+        assert!(
+            error
+                .to_string()
+                .contains("devices.xml: no VolumeReconstruction element"),
+            "{error}"
+        );
+        let importance = write(
+            "importance.xml",
+            r#"<PlusConfiguration version="2.1">
+  <VolumeReconstruction OutputSpacing="0.8 0.8 0.8" CompoundingMode="IMPORTANCE_MASK" />
+</PlusConfiguration>"#,
+        );
+        let error =
+            reconstruction_from_file(Some(&importance), &ReconstructionOverrides::default()).unwrap_err();
+        let cause = std::error::Error::source(&error)
+            .map(ToString::to_string)
+            .unwrap_or_default();
+        assert!(
+            error.to_string().contains("importance.xml") && cause.contains("IMPORTANCE_MASK"),
+            "{error}: {cause}"
+        );
     }
 }
