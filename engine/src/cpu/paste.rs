@@ -182,14 +182,14 @@ fn nearest_voxels(
     let lo = part.lo.map(|c| c as u32);
     let size: [u32; 3] = std::array::from_fn(|a| (part.hi[a] - part.lo[a]) as u32);
     let z0 = p.slab[0];
-    for (t, out) in voxels.iter_mut().enumerate() {
-        let t = t as i32;
-        let v: [u32; 3] = std::array::from_fn(|a| {
-            (start[a]
-                .wrapping_add(t.wrapping_mul(step[a]))
-                .wrapping_add(FIXED_ONE / 2)
-                >> 14) as u32
-        });
+    // Stepped rather than multiplied (t * step): the same integers, since wrapping addition is exact
+    // modulo 2^32, and a vector add is far cheaper than a 32-bit vector multiply on baseline x86-64.
+    let mut at = start.map(|c| c.wrapping_add(FIXED_ONE / 2));
+    for out in voxels.iter_mut() {
+        let v: [u32; 3] = std::array::from_fn(|a| (at[a] >> 14) as u32);
+        for (coordinate, delta) in at.iter_mut().zip(step) {
+            *coordinate = coordinate.wrapping_add(delta);
+        }
         // Below lo wraps to a large u32, so one comparison per axis checks both ends.
         let inside = (0..3).all(|a| v[a].wrapping_sub(lo[a]) < size[a]);
         let index = ((v[2].wrapping_sub(z0)).wrapping_mul(ny).wrapping_add(v[1]))
