@@ -1,8 +1,9 @@
 //! The CPU backend's parallel paste and the GPU's sorted paste (its kernels' CPU mirrors) against PLUS's
 //! literal sequential paster (`compound_sequential`, the loop of PLUS's `vtkIGSIOPasteSliceIntoVolume`
 //! in the engine's fixed point): on random frames, poses, masks, pixel-rejection thresholds and slab
-//! splits, every voxel's grey value and accumulation are identical; and a whole compounding run gives
-//! the same bytes on 1, 2 and 4 threads.
+//! splits, every voxel's grey value and accumulation are identical; the order-free MEAN's sums of the
+//! CPU backend's walk equal the `compound_sum` kernel's mirror's; and a whole compounding run gives the
+//! same bytes on 1, 2 and 4 threads.
 
 #![allow(clippy::unwrap_used, missing_docs)]
 
@@ -15,9 +16,10 @@ use marus_engine::compound::{
     Method, PixelMask, PlusOptimization,
 };
 use marus_engine::cpu::compound_splat::compound_sequential;
-use marus_engine::cpu::paste::{PasteScratch, paste_frame};
+use marus_engine::cpu::compound_sum::compound_sum;
+use marus_engine::cpu::paste::{PasteScratch, paste_frame, sum_frame};
 use marus_engine::cpu::sorted_paste::{SortBuffers, paste_sorted};
-use marus_engine::layout::SplatParams;
+use marus_engine::layout::{SUBTRACT_FLAG, SplatParams};
 use marus_engine::{GrayImage, TrackedFrame, VolumeGeometry};
 use nalgebra::{Isometry3, Matrix4, Translation3, UnitQuaternion, Vector3};
 use proptest::prelude::*;
@@ -114,14 +116,33 @@ proptest! {
             let mut sequential = vec![0u32; n];
             let zeroed = || (0..n).map(|_| AtomicU32::new(0)).collect::<Vec<_>>();
             let (parallel, sorted, key) = (zeroed(), zeroed(), zeroed());
+            // The order-free sums: the owner-per-voxel walk against the `compound_sum` kernel's mirror,
+            // adding every frame and then taking the first out again.
+            let (kernel_weighted, kernel_weight, walk_weighted, walk_weight) = (zeroed(), zeroed(), zeroed(), zeroed());
+            let mut placed = Vec::new();
             for pose in &poses {
                 let Some(mut p) = params_of(pose, &config) else { continue };
                 p.slab = [slab[0], slab[1], 0, 0];
                 compound_sequential(&p, &pool, &rows, &mut sequential);
                 paste_frame(&p, bytes, &rows, &parallel, &mut scratch);
                 paste_sorted(&p, &pool, &rows, &key, &sorted, &sort_buffers);
+                placed.push(p);
+            }
+            let mut sum_passes = placed.clone();
+            if let Some(first) = placed.first() {
+                let mut out = *first;
+                out.mode[3] |= SUBTRACT_FLAG;
+                sum_passes.push(out);
+            }
+            for p in &sum_passes {
+                compound_sum(p, &pool, &rows, &kernel_weighted, &kernel_weight);
+                sum_frame(p, bytes, &rows, &walk_weighted, &walk_weight, &mut scratch);
             }
             let load = |v: &[AtomicU32]| v.iter().map(|a| a.load(Ordering::Relaxed)).collect::<Vec<_>>();
+            for (name, kernel, walk) in [("weight", &kernel_weight, &walk_weight), ("weighted", &kernel_weighted, &walk_weighted)] {
+                let differing = load(kernel).iter().zip(&load(walk)).filter(|(a, b)| a != b).count();
+                prop_assert_eq!(differing, 0, "order-free {}: {:?} slab {:?}", name, method, slab);
+            }
             touched += sequential.iter().filter(|s| **s != 0).count();
             let differing = sequential.iter().zip(&load(&parallel)).filter(|(a, b)| a != b).count();
             prop_assert_eq!(differing, 0, "parallel: {:?}/{:?} slab {:?}", method, compounding, slab);

@@ -4,8 +4,10 @@
 //! leader gather (`compound_elect` + `compound_splat`): the same bytes (PLUS's sequential paste),
 //! without the GPU's atomics and sorting.
 //!
-//! Two exact faster paths replace mirrors, and the mirror stays what the GPU is checked against: the
-//! PLUS-mode splat ([`paste`]) and hole filling ([`fill_plus`], PLUS's own `f64` STICK weights where
+//! Three exact faster paths replace mirrors, and the mirror stays what the GPU is checked against: the
+//! PLUS-mode splat and the nearest order-free sums ([`paste`], one owner per voxel instead of the
+//! kernels' atomics; the sums are the `compound_sum` kernel's, since integer addition commutes) and hole
+//! filling ([`fill_plus`], PLUS's own `f64` STICK weights where
 //! the [`fill_holes`] mirror has the kernel's fixed point). The volume's `state` (4 bytes a voxel) is
 //! allocated zeroed and committed page by page when the volume is allocated, so that a run cannot run
 //! out of memory midway and insertion pays no page faults; a `scratch` of the same size exists only
@@ -130,6 +132,26 @@ impl CpuKernels {
         }
     }
 
+    /// The order-free sums of one frame: `state` holds the weights, `scratch` the weighted values.
+    /// Nearest frames take the paste's owner-per-voxel walk (a run's sum added once: 1.3-1.5x the
+    /// kernel mirror on the PLUS cases); trilinear ones the mirror, whose uncontended atomic additions
+    /// cost less than the walk's pixels on part borders, visited once per part (0.92-0.95x).
+    fn sum(&mut self, slab: usize, p: &SplatParams) {
+        if cfg!(target_endian = "little") && p.mode[0] != splat_common::INTERPOLATION_LINEAR {
+            let pixels: &[u8] = bytemuck::cast_slice(&self.pool);
+            paste::sum_frame(
+                p,
+                pixels,
+                &self.rows,
+                &self.scratch[slab],
+                &self.state[slab],
+                &mut self.paste,
+            );
+        } else {
+            compound_sum::compound_sum(p, &self.pool, &self.rows, &self.scratch[slab], &self.state[slab]);
+        }
+    }
+
     /// The voxel states of the volume (resolved from the sums in the order-free mode): the slabs tile it
     /// along z, so their states in order are the volume's.
     fn plain_states(&self) -> Vec<u32> {
@@ -234,13 +256,7 @@ impl Kernels for CpuKernels {
                     bytes += std::mem::size_of::<SplatParams>() as u64;
                 }
                 Dispatch::Sum { slab, params, .. } => {
-                    compound_sum::compound_sum(
-                        params,
-                        &self.pool,
-                        &self.rows,
-                        &self.scratch[*slab],
-                        &self.state[*slab],
-                    );
+                    self.sum(*slab, params);
                     bytes += std::mem::size_of::<SplatParams>() as u64;
                 }
                 Dispatch::Vnn { slab, params, .. } => {

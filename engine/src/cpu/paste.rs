@@ -1,5 +1,5 @@
 //! PLUS's forward paste (nearest and trilinear splat) on the CPU, exact and parallel: the CPU backend's
-//! splat path.
+//! splat path, for PLUS's running mean and for the order-free MEAN's sums.
 //!
 //! PLUS pastes a frame's pixels one after the other (rows, then each row's two segments, then columns),
 //! and MEAN's per-step integer rounding makes a voxel's value depend on the order of its contributions.
@@ -18,17 +18,21 @@
 //! corners. The state equals `compound_splat::compound_sequential`'s (PLUS's single-threaded paster)
 //! at any thread count and for any cut, without intermediate records: the work is O(contributions)
 //! plus two divisions per row and part. The GPU's sorted paste gets the same order by sorting.
+//!
+//! The order-free sums ([`sum_frame`]) take the same walk: with one owner per voxel they need no atomic
+//! additions, and a nearest run adds its pixels' sum once.
 
 use std::sync::atomic::{AtomicU32, Ordering};
 
 use rayon::prelude::*;
 
+use super::compound_sum::FULL_WEIGHT;
 use super::splat_common::{
     COMPOUNDING_MEAN, INTERPOLATION_LINEAR, apply_linear, apply_nearest, column_range, corner_used,
     corner_voxel, corner_weights, row_segments,
 };
 use crate::compound::mask::RowSegments;
-use crate::layout::{FIXED_ONE, SplatParams, pack_state, state_acc, state_value};
+use crate::layout::{FIXED_ONE, SUBTRACT_FLAG, SplatParams, pack_state, state_acc, state_value};
 
 /// Parts per thread: more parts than threads let rayon balance frames whose pixels crowd into a few
 /// voxel layers of the cut axis.
@@ -97,15 +101,41 @@ fn parts_of(p: &SplatParams, threads: usize) -> Option<Vec<Part>> {
     Some(parts)
 }
 
+/// Where a part's contributions go: PLUS's running state ([`PlusState`]) or the order-free MEAN's two
+/// sums ([`OrderFreeSums`]).
+trait Sink: Sync {
+    /// Whether a pixel in both of a row's segments counts once (the sums, as the `compound_sum` kernel
+    /// tests membership) rather than once per segment (PLUS's two loops).
+    const UNION_OF_SEGMENTS: bool;
+    /// Consecutive pixels' `values` with their nearest voxels (`voxels`, [`OUTSIDE`] where the part
+    /// does not own it).
+    fn nearest(&self, p: &SplatParams, values: &[u8], voxels: &[u32]);
+    /// One pixel's trilinear contribution to the voxels of `cell`.
+    fn linear(&self, p: &SplatParams, cell: &LinearCell, value: u32);
+}
+
+/// A row's column intervals to paste: its two segments, or (for a [`Sink::UNION_OF_SEGMENTS`]) the
+/// first and what of the second lies outside it.
+fn row_intervals<S: Sink>(row: RowSegments) -> [[i32; 2]; 3] {
+    let (first, second) = ([row[0], row[1]], [row[2], row[3]]);
+    if !S::UNION_OF_SEGMENTS || first[0] > first[1] {
+        return [first, second, [1, 0]];
+    }
+    [
+        first,
+        [second[0], second[1].min(first[0] - 1)],
+        [second[0].max(first[1] + 1), second[1]],
+    ]
+}
+
 /// Pastes row `y`'s pixels that reach `part`'s voxels, in paste order. `voxels` is scratch space.
-#[allow(clippy::too_many_arguments)]
-fn paste_row(
+fn paste_row<S: Sink>(
     p: &SplatParams,
     pixels: &[u8],
     rows: &[RowSegments],
     y: i32,
     part: &Part,
-    state: &[AtomicU32],
+    sink: &S,
     voxels: &mut Vec<u32>,
 ) {
     let w = p.image[0] as i32;
@@ -135,9 +165,9 @@ fn paste_row(
     };
     let [reach_first, reach_last] = column_range(at_row[a], step[a], reach_lo, reach_hi);
     let row_start = y as usize * p.image[0] as usize;
-    for seg in 0..2 {
-        let xs = row[2 * seg].max(0).max(reach_first);
-        let xe = row[2 * seg + 1].min(w - 1).min(reach_last);
+    for [first, last] in row_intervals::<S>(row) {
+        let xs = first.max(0).max(reach_first);
+        let xe = last.min(w - 1).min(reach_last);
         if xs > xe {
             continue;
         }
@@ -147,8 +177,10 @@ fn paste_row(
             for x in xs..=xe {
                 let pixel = row_start + x as usize;
                 let value = u32::from(pixels[frame_start + pixel]);
-                if value >= p.mode[2] {
-                    paste_linear(p, pos, value, part, state);
+                if value >= p.mode[2]
+                    && let Some(cell) = LinearCell::of(p, pos, part)
+                {
+                    sink.linear(p, &cell, value);
                 }
                 for (coordinate, delta) in pos.iter_mut().zip(step) {
                     *coordinate = coordinate.wrapping_add(delta);
@@ -158,7 +190,7 @@ fn paste_row(
         }
         nearest_voxels(p, part, start, step, (xe - xs + 1) as usize, voxels);
         let first_pixel = frame_start + row_start + xs as usize;
-        paste_nearest_runs(p, &pixels[first_pixel..first_pixel + voxels.len()], voxels, state);
+        sink.nearest(p, &pixels[first_pixel..first_pixel + voxels.len()], voxels);
     }
 }
 
@@ -247,54 +279,165 @@ fn paste_nearest_runs(p: &SplatParams, values: &[u8], voxels: &[u32], state: &[A
     }
 }
 
-/// Applies one pixel's trilinear corners that `part` owns. The pixel takes part only if its whole cell
-/// is inside the volume (PLUS's bounds test), which is decided on the volume, not on the part.
-#[inline]
-fn paste_linear(p: &SplatParams, pos: [i32; 3], value: u32, part: &Part, state: &[AtomicU32]) {
-    let base = [pos[0] >> 14, pos[1] >> 14, pos[2] >> 14];
-    let frac = [
-        pos[0] & (FIXED_ONE - 1),
-        pos[1] & (FIXED_ONE - 1),
-        pos[2] & (FIXED_ONE - 1),
-    ];
-    if !(0..3).all(|a| base[a] >= 0 && base[a] + i32::from(frac[a] != 0) < p.dims[a] as i32) {
-        return;
-    }
-    let weights = corner_weights(frac);
-    // Which corners take part, as a bit mask over PLUS's corner order: the used weights (about half
-    // of them for MAXIMUM and LATEST, which skip those below 1/8), of the corners the part owns (on
-    // the cut axis the cell's lower or upper side). Visiting the set bits costs one unpredictable
-    // branch per pixel instead of one per corner.
-    let mut take = 0u32;
-    for (j, &w) in weights.iter().enumerate() {
-        take |= u32::from(corner_used(p, w)) << j;
-    }
-    let a = part.axis;
-    let upper_side = UPPER_SIDE[a];
-    if base[a] < part.lo[a] || base[a] >= part.hi[a] {
-        take &= upper_side;
-    }
-    if base[a] + 1 < part.lo[a] || base[a] + 1 >= part.hi[a] {
-        take &= !upper_side;
-    }
-    if base[2] + 1 < p.slab[0] as i32 || base[2] >= p.slab[1] as i32 {
-        return;
-    }
-    let (nx, ny) = (p.dims[0] as i32, p.dims[1] as i32);
-    let z0 = p.slab[0] as i32;
-    while take != 0 {
-        let j = take.trailing_zeros() as usize;
-        take &= take - 1;
-        let v = corner_voxel(base, j);
-        // The slab's z range: a cell can straddle the slab's lower or upper plane.
-        if v[2] < z0 || v[2] >= p.slab[1] as i32 {
-            continue;
+/// A trilinear pixel's cell: its lower corner, its 8 corner weights in PLUS's order, and which
+/// corners `part` owns (a bit per corner). The pixel takes part only if its whole cell is inside the
+/// volume (PLUS's bounds test), which is decided on the volume, not on the part.
+struct LinearCell {
+    base: [i32; 3],
+    weights: [i32; 8],
+    owned: u32,
+}
+
+impl LinearCell {
+    #[inline]
+    fn of(p: &SplatParams, pos: [i32; 3], part: &Part) -> Option<Self> {
+        let base = [pos[0] >> 14, pos[1] >> 14, pos[2] >> 14];
+        let frac = [
+            pos[0] & (FIXED_ONE - 1),
+            pos[1] & (FIXED_ONE - 1),
+            pos[2] & (FIXED_ONE - 1),
+        ];
+        if !(0..3).all(|a| base[a] >= 0 && base[a] + i32::from(frac[a] != 0) < p.dims[a] as i32) {
+            return None;
         }
-        let i = (((v[2] - z0) * ny + v[1]) * nx + v[0]) as usize;
-        let s = state[i].load(Ordering::Relaxed);
-        let (mut out, mut acc) = (state_value(s), state_acc(s));
-        apply_linear(p, &mut out, &mut acc, value, weights[j] as u32);
-        state[i].store(pack_state(out, acc), Ordering::Relaxed);
+        if base[2] + 1 < p.slab[0] as i32 || base[2] >= p.slab[1] as i32 {
+            return None;
+        }
+        // On the cut axis the part owns the cell's lower side, its upper side, or both.
+        let a = part.axis;
+        let upper_side = UPPER_SIDE[a];
+        let mut owned = 0xFF;
+        if base[a] < part.lo[a] || base[a] >= part.hi[a] {
+            owned &= upper_side;
+        }
+        if base[a] + 1 < part.lo[a] || base[a] + 1 >= part.hi[a] {
+            owned &= !upper_side;
+        }
+        Some(Self {
+            base,
+            weights: corner_weights(frac),
+            owned,
+        })
+    }
+
+    /// The slab index of each corner in `take` (a bit mask over PLUS's corner order) with its number,
+    /// skipping corners outside the slab's z range (a cell can straddle the slab's lower or upper plane).
+    #[inline]
+    fn for_each_corner(&self, p: &SplatParams, mut take: u32, mut apply: impl FnMut(usize, usize)) {
+        let (nx, ny) = (p.dims[0] as i32, p.dims[1] as i32);
+        let z0 = p.slab[0] as i32;
+        // Visiting the set bits costs one unpredictable branch per pixel instead of one per corner.
+        while take != 0 {
+            let j = take.trailing_zeros() as usize;
+            take &= take - 1;
+            let v = corner_voxel(self.base, j);
+            if v[2] < z0 || v[2] >= p.slab[1] as i32 {
+                continue;
+            }
+            apply(j, (((v[2] - z0) * ny + v[1]) * nx + v[0]) as usize);
+        }
+    }
+}
+
+/// PLUS's running state: `(value << 16) | accumulation` per voxel, updated in paste order.
+struct PlusState<'a>(&'a [AtomicU32]);
+
+impl Sink for PlusState<'_> {
+    const UNION_OF_SEGMENTS: bool = false;
+
+    fn nearest(&self, p: &SplatParams, values: &[u8], voxels: &[u32]) {
+        paste_nearest_runs(p, values, voxels, self.0);
+    }
+
+    #[inline]
+    fn linear(&self, p: &SplatParams, cell: &LinearCell, value: u32) {
+        // The used weights (about half of them for MAXIMUM and LATEST, which skip those below 1/8).
+        let mut take = 0u32;
+        for (j, &w) in cell.weights.iter().enumerate() {
+            take |= u32::from(corner_used(p, w)) << j;
+        }
+        let state = self.0;
+        cell.for_each_corner(p, take & cell.owned, |j, i| {
+            let s = state[i].load(Ordering::Relaxed);
+            let (mut out, mut acc) = (state_value(s), state_acc(s));
+            apply_linear(p, &mut out, &mut acc, value, cell.weights[j] as u32);
+            state[i].store(pack_state(out, acc), Ordering::Relaxed);
+        });
+    }
+}
+
+/// The order-free MEAN's sums of the `compound_sum` kernel: per voxel the weights (256 a full
+/// contribution) and the weighted values, added (or, to take a frame out, subtracted) with wrapping
+/// integer arithmetic, so the result is the kernel's whatever the order. Each voxel has one owner, so
+/// plain loads and stores replace the kernel's atomic additions, and a nearest run adds its sum once.
+struct OrderFreeSums<'a> {
+    weighted: &'a [AtomicU32],
+    weight: &'a [AtomicU32],
+    subtract: bool,
+}
+
+impl OrderFreeSums<'_> {
+    #[inline]
+    fn add(&self, i: usize, weight: u32, weighted: u32) {
+        let (weight, weighted) = if self.subtract {
+            (weight.wrapping_neg(), weighted.wrapping_neg())
+        } else {
+            (weight, weighted)
+        };
+        let w = &self.weight[i];
+        w.store(w.load(Ordering::Relaxed).wrapping_add(weight), Ordering::Relaxed);
+        let wv = &self.weighted[i];
+        wv.store(
+            wv.load(Ordering::Relaxed).wrapping_add(weighted),
+            Ordering::Relaxed,
+        );
+    }
+}
+
+impl Sink for OrderFreeSums<'_> {
+    const UNION_OF_SEGMENTS: bool = true;
+
+    fn nearest(&self, p: &SplatParams, values: &[u8], voxels: &[u32]) {
+        let reject_below = p.mode[2];
+        let mut t = 0;
+        while t < voxels.len() {
+            let index = voxels[t];
+            let first = t;
+            t += 1;
+            while t < voxels.len() && voxels[t] == index {
+                t += 1;
+            }
+            if index == OUTSIDE {
+                continue;
+            }
+            let (mut count, mut total) = (0u32, 0u32);
+            for &value in &values[first..t] {
+                let value = u32::from(value);
+                let taken = u32::from(value >= reject_below);
+                count += taken;
+                total += taken * value;
+            }
+            if count > 0 {
+                self.add(
+                    index as usize,
+                    count.wrapping_mul(FULL_WEIGHT),
+                    total.wrapping_mul(FULL_WEIGHT),
+                );
+            }
+        }
+    }
+
+    #[inline]
+    fn linear(&self, p: &SplatParams, cell: &LinearCell, value: u32) {
+        let mut take = 0u32;
+        let mut weights = [0u32; 8];
+        for (j, &corner) in cell.weights.iter().enumerate() {
+            weights[j] = ((corner * FULL_WEIGHT as i32 + FIXED_ONE / 2) >> 14) as u32;
+            take |= u32::from(weights[j] != 0) << j;
+        }
+        cell.for_each_corner(p, take & cell.owned, |j, i| {
+            self.add(i, weights[j], weights[j].wrapping_mul(value));
+        });
     }
 }
 
@@ -345,6 +488,34 @@ pub fn paste_frame(
     state: &[AtomicU32],
     scratch: &mut PasteScratch,
 ) {
+    paste_into(p, pixels, rows, &PlusState(state), scratch);
+}
+
+/// Adds one frame to one slab's order-free sums (or takes it out, with the parameters' subtract flag),
+/// with the same sums as the `compound_sum` kernel ([`super::compound_sum::compound_sum`]).
+pub fn sum_frame(
+    p: &SplatParams,
+    pixels: &[u8],
+    rows: &[RowSegments],
+    weighted: &[AtomicU32],
+    weight: &[AtomicU32],
+    scratch: &mut PasteScratch,
+) {
+    let sums = OrderFreeSums {
+        weighted,
+        weight,
+        subtract: p.mode[3] & SUBTRACT_FLAG == SUBTRACT_FLAG,
+    };
+    paste_into(p, pixels, rows, &sums, scratch);
+}
+
+fn paste_into<S: Sink>(
+    p: &SplatParams,
+    pixels: &[u8],
+    rows: &[RowSegments],
+    sink: &S,
+    scratch: &mut PasteScratch,
+) {
     let h = p.image[1] as i32;
     if h == 0 || p.image[0] == 0 {
         return;
@@ -359,7 +530,7 @@ pub fn paste_frame(
         .with_max_len(1)
         .for_each(|(part, voxels)| {
             for y in 0..h {
-                paste_row(p, pixels, rows, y, part, state, voxels);
+                paste_row(p, pixels, rows, y, part, sink, voxels);
             }
         });
 }
@@ -368,6 +539,32 @@ pub fn paste_frame(
 mod tests {
     use super::*;
     use crate::layout::SplatParams;
+
+    /// Overlapping row segments (PLUS's two loops when a fan's inner radius cuts less than a pixel of the
+    /// row) paste the overlap twice for PLUS's running mean and once for the order-free sums, whose
+    /// kernel counts a column in either segment once.
+    #[test]
+    fn overlapping_segments_count_once_in_the_sums_and_twice_for_plus() {
+        let columns =
+            |intervals: [[i32; 2]; 3]| -> Vec<i32> { intervals.iter().flat_map(|&[a, b]| a..=b).collect() };
+        let overlapping: RowSegments = [2, 9, 5, 12];
+        let mut plus = columns(row_intervals::<PlusState<'_>>(overlapping));
+        let mut sums = columns(row_intervals::<OrderFreeSums<'_>>(overlapping));
+        plus.sort_unstable();
+        sums.sort_unstable();
+        assert_eq!(plus.len(), 8 + 8, "PLUS pastes columns 5-9 twice");
+        assert_eq!(sums, (2..=12).collect::<Vec<_>>(), "each column once");
+        // The second segment on both sides of the first, and a first segment that is empty.
+        let around: RowSegments = [4, 6, 1, 9];
+        let mut sums = columns(row_intervals::<OrderFreeSums<'_>>(around));
+        sums.sort_unstable();
+        assert_eq!(sums, (1..=9).collect::<Vec<_>>());
+        let second_only: RowSegments = [1, 0, 3, 5];
+        assert_eq!(
+            columns(row_intervals::<OrderFreeSums<'_>>(second_only)),
+            vec![3, 4, 5]
+        );
+    }
 
     /// Every (running mean, count, value) a nearest-neighbour MEAN voxel can hold gives PLUS's quotient.
     #[test]
