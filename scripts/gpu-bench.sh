@@ -9,9 +9,11 @@
 # packages (libvulkan1 and the GL libraries a bare machine lacks) into .gl/, both ignored by git
 # (.git/info/exclude). Take both folders to the GPU machine with the working tree (data/plus is read
 # there). `run` unpacks the loader, finds the NVIDIA Vulkan driver, and runs the `end_to_end` rows on
-# the GPU and the CPU (upload, compounding and read-back of the 21 SpinePhantom frames and of the
-# 2000-frame sweep), then `compound/gpu` (compounding alone), writing the adapter line and criterion's
+# the GPU and the CPU (upload, compounding and read-back of the 21 SpinePhantom frames, and on the
+# GPU of the 2000-frame sweep), then `compound/gpu` (compounding alone), writing the adapter line and criterion's
 # figures to OUT/gpu-bench.txt (OUT defaults to $OUT, else .gpu-bench/). About 4-6 minutes.
+# GPU_BENCH_FILTERS (space-separated criterion filters) replaces those two groups, e.g. for a dry run
+# here: GPU_BENCH_FILTERS=end_to_end/cpu/pnn/plus scripts/gpu-bench.sh run
 # BENCHMARKS.md records what it printed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -48,19 +50,21 @@ run)
   fi
   icd=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
   [ -f "$icd" ] && export VK_DRIVER_FILES=$icd
+  # The bench was built here and knows this machine's path to the data; there it is the working tree's.
+  export MARUS_PLUS_DATA="$PWD/data/plus"
   report="$out/gpu-bench.txt"
   {
     echo "# $(date -u +%FT%TZ) $(uname -m), $(nproc) cores"
     nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader 2>/dev/null || true
   } >"$report"
   # Each row at most about 3 s of measurement; the long sweep's rows dominate.
-  for filter in 'end_to_end/' 'compound/gpu/'; do
+  for filter in ${GPU_BENCH_FILTERS:-end_to_end/ compound/gpu/}; do
     .gpu-bench/compound --bench "$filter" --noplot 2>&1 | tee -a "$report"
   done
   echo "written $report"
   ;;
 *)
-  sed -n '2,15p' "$0" >&2
+  sed -n '2,17p' "$0" >&2
   exit 2
   ;;
 esac
