@@ -231,26 +231,36 @@ fn nearest_voxels(
     }
 }
 
+/// The runs of consecutive pixels with the same nearest voxel that the part owns, as (slab index,
+/// the run's pixels).
+fn owned_runs(voxels: &[u32]) -> impl Iterator<Item = (usize, std::ops::Range<usize>)> + '_ {
+    let mut t = 0;
+    std::iter::from_fn(move || {
+        while t < voxels.len() {
+            let index = voxels[t];
+            let first = t;
+            t += 1;
+            while t < voxels.len() && voxels[t] == index {
+                t += 1;
+            }
+            if index != OUTSIDE {
+                return Some((index as usize, first..t));
+            }
+        }
+        None
+    })
+}
+
 /// Applies consecutive pixels to their nearest voxels: a row crosses a voxel in one run, several pixels
 /// long where pixels are finer than voxels, so a voxel's state is loaded and stored once per run.
 fn paste_nearest_runs(p: &SplatParams, values: &[u8], voxels: &[u32], state: &[AtomicU32]) {
     let reject_below = p.mode[2];
     let mean = p.mode[1] == COMPOUNDING_MEAN;
-    let mut t = 0;
-    while t < voxels.len() {
-        let index = voxels[t];
-        let first = t;
-        t += 1;
-        while t < voxels.len() && voxels[t] == index {
-            t += 1;
-        }
-        if index == OUTSIDE {
-            continue;
-        }
-        let cell = &state[index as usize];
+    for (index, pixels) in owned_runs(voxels) {
+        let cell = &state[index];
         let s = cell.load(Ordering::Relaxed);
         let (mut out, mut acc) = (state_value(s), state_acc(s));
-        let run = &values[first..t];
+        let run = &values[pixels];
         // MEAN's usual case: nothing rejected and the count stays below PLUS's overflow path for the
         // whole run, so the checks of `mean_nearest` are made once per run.
         let steps = run.len() as u32 - 1;
@@ -399,19 +409,9 @@ impl Sink for OrderFreeSums<'_> {
 
     fn nearest(&self, p: &SplatParams, values: &[u8], voxels: &[u32]) {
         let reject_below = p.mode[2];
-        let mut t = 0;
-        while t < voxels.len() {
-            let index = voxels[t];
-            let first = t;
-            t += 1;
-            while t < voxels.len() && voxels[t] == index {
-                t += 1;
-            }
-            if index == OUTSIDE {
-                continue;
-            }
+        for (index, pixels) in owned_runs(voxels) {
             let (mut count, mut total) = (0u32, 0u32);
-            for &value in &values[first..t] {
+            for &value in &values[pixels] {
                 let value = u32::from(value);
                 let taken = u32::from(value >= reject_below);
                 count += taken;
@@ -419,7 +419,7 @@ impl Sink for OrderFreeSums<'_> {
             }
             if count > 0 {
                 self.add(
-                    index as usize,
+                    index,
                     count.wrapping_mul(FULL_WEIGHT),
                     total.wrapping_mul(FULL_WEIGHT),
                 );
