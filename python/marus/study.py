@@ -45,7 +45,7 @@ __all__ = ["run", "jobs"]
 def jobs(study):
     """The study's jobs as dicts (``input``, ``setting``, ``key``, ``volume``, ...), and the output
     folder: ``(output, [job], [done row or None])``."""
-    output, texts, done = _marus.study_jobs(os.fspath(study))
+    output, texts, done, _ = _marus.study_jobs(os.fspath(study))
     return output, [json.loads(t) for t in texts], [json.loads(d) if d else None for d in done]
 
 
@@ -60,7 +60,7 @@ def run(study, client=None, *, workers=None, progress=None):
     it is ``None``, on ``workers`` threads of this process (default: the cores); returns the rows.
 
     ``progress(row, done_before)`` sees each row as it comes back (``done_before``: found done)."""
-    output, texts, done = _marus.study_jobs(os.fspath(study))
+    output, texts, done, may_use_gpu = _marus.study_jobs(os.fspath(study))
     parsed = [json.loads(t) for t in texts]
     rows = [json.loads(d) if d else None for d in done]
     for row in rows:
@@ -79,8 +79,8 @@ def run(study, client=None, *, workers=None, progress=None):
     for wave in ([i for i in todo if parsed[i]["is_reference"]], [i for i in todo if not parsed[i]["is_reference"]]):
         if not wave:
             continue
-        gpu = [i for i in wave if parsed[i]["setting"]["backend"] != "cpu"]
-        cpu = [i for i in wave if parsed[i]["setting"]["backend"] == "cpu"]
+        gpu = [i for i in wave if may_use_gpu[i]]
+        cpu = [i for i in wave if not may_use_gpu[i]]
         if client is None:
             _run_local(texts, output, cpu, gpu, workers or os.cpu_count() or 1, finished)
         else:

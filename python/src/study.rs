@@ -4,7 +4,7 @@
 //! string to whichever worker runs it.
 //!
 //! ```text
-//!  study_jobs(path)            -> (output folder, [job JSON], [done row JSON or None])   (marus_study::StudyFile)
+//!  study_jobs(path)            -> (output folder, [job JSON], [done row JSON or None], [may use the GPU])   (marus_study::StudyFile)
 //!  run_study_job(job, output)  -> row JSON      (marus_study::run_job: volume + rows/<key>.json)
 //!  write_study_results(output, [row JSON]) -> (results.csv, summary.html)
 //! ```
@@ -16,16 +16,22 @@ use pyo3::prelude::*;
 
 use crate::errors::config_err;
 
-/// The jobs of the study file at `path`: `(output, jobs, done)`, the job JSONs in order and, for each,
-/// its row JSON when it is already done in `output`.
+/// `study_jobs`'s answer: the output folder, and per job its JSON, its done row's JSON, whether it may
+/// use the GPU.
+type StudyJobs = (String, Vec<String>, Vec<Option<String>>, Vec<bool>);
+
+/// The jobs of the study file at `path`: `(output, jobs, done, gpu)`, the job JSONs in order and, for
+/// each, its row JSON when it is already done in `output` and whether it may use the GPU (such jobs run
+/// one at a time; `Setting::may_use_gpu`, the rule the CLI's pool follows).
 #[pyfunction]
-pub fn study_jobs(py: Python<'_>, path: PathBuf) -> PyResult<(String, Vec<String>, Vec<Option<String>>)> {
+pub fn study_jobs(py: Python<'_>, path: PathBuf) -> PyResult<StudyJobs> {
     py.detach(move || {
         let study = StudyFile::read(&path).map_err(|e| e.to_string())?;
         let output = study.output_dir();
         let jobs = study.jobs().map_err(|e| e.to_string())?;
         let mut texts = Vec::with_capacity(jobs.len());
         let mut done = Vec::with_capacity(jobs.len());
+        let gpu = jobs.iter().map(|job| job.setting.may_use_gpu()).collect();
         for job in &jobs {
             texts.push(serde_json::to_string(job).map_err(|e| e.to_string())?);
             done.push(
@@ -35,7 +41,7 @@ pub fn study_jobs(py: Python<'_>, path: PathBuf) -> PyResult<(String, Vec<String
                     .map_err(|e| e.to_string())?,
             );
         }
-        Ok((output.display().to_string(), texts, done))
+        Ok((output.display().to_string(), texts, done, gpu))
     })
     .map_err(|e: String| config_err(e))
 }
