@@ -41,6 +41,7 @@ use marus_engine::compound::{
 };
 use marus_engine::io::{ReadLimits, frames_from_sequence, read_plus_config, read_sequence};
 use marus_engine::{GrayImage, TrackedFrame, VolumeGeometry};
+use marus_study::peak_memory_mib;
 use nalgebra::{Isometry3, Matrix4, Translation3, UnitQuaternion, Vector3};
 
 fn spine_frames() -> Vec<TrackedFrame> {
@@ -73,14 +74,6 @@ fn backends_and_speed() -> Vec<(&'static str, BackendChoice, bool)> {
         Err(e) => eprintln!("no GPU adapter, GPU benches skipped: {e}"),
     }
     b
-}
-
-/// Peak resident memory of this process so far (Linux `VmHWM`), MiB.
-fn peak_memory_mib() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib / 1024.0)
 }
 
 fn options(backend: BackendChoice) -> CompounderOptions {

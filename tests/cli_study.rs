@@ -222,7 +222,7 @@ fn a_bad_study_file_names_its_problem() {
         ),
         (
             "output = \"out\"\n[[input]]\npaths = [\"*.igs.mha\"]\n[settings]\nmethod = [\"cubic\"]\n",
-            "settings.method",
+            "\"cubic\" is not pnn, linear or vnn",
         ),
         (
             "output = \"out\"\n[[input]]\npaths = [\"*.igs.mha\"]\n[settings]\nspacing = [1.0]\n",

@@ -29,6 +29,8 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 use sha2::{Digest, Sha256};
 
+use marus_engine::compound::{Accumulation, BackendChoice, Compounding, Method};
+
 use super::job::{Job, Reference, Setting};
 
 /// Why a study could not be read or expanded.
@@ -82,43 +84,17 @@ pub struct InputSpec {
 #[serde(deny_unknown_fields)]
 pub struct SettingsGrid {
     /// `pnn`, `linear`, `vnn`.
-    pub method: Option<Vec<String>>,
+    pub method: Option<Vec<Method>>,
     /// `mean`, `max`, `latest`.
-    pub compounding: Option<Vec<String>>,
+    pub compounding: Option<Vec<Compounding>>,
     /// `plus`, `order-free`.
-    pub accumulation: Option<Vec<String>>,
+    pub accumulation: Option<Vec<Accumulation>>,
     /// Isotropic voxel spacing, mm.
     pub spacing_mm: Option<Vec<f64>>,
     /// Hole filling on (`true`) or as the config says (`false`).
     pub fill_holes: Option<Vec<bool>>,
     /// `auto`, `gpu`, `cpu`.
-    pub backend: Option<Vec<String>>,
-}
-
-/// One setting named in full (`[reference_setting]`).
-#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct SettingSpec {
-    method: Option<String>,
-    compounding: Option<String>,
-    accumulation: Option<String>,
-    spacing_mm: Option<f64>,
-    #[serde(default)]
-    fill_holes: bool,
-    backend: Option<String>,
-}
-
-impl From<SettingSpec> for Setting {
-    fn from(s: SettingSpec) -> Self {
-        Setting {
-            method: s.method,
-            compounding: s.compounding,
-            accumulation: s.accumulation,
-            spacing_mm: s.spacing_mm,
-            fill_holes: s.fill_holes,
-            backend: s.backend.unwrap_or_else(|| "auto".to_string()),
-        }
-    }
+    pub backend: Option<Vec<BackendChoice>>,
 }
 
 /// A study file, read and checked.
@@ -134,7 +110,7 @@ pub struct StudyFile {
     #[serde(default)]
     pub settings: SettingsGrid,
     #[serde(default)]
-    reference_setting: Option<SettingSpec>,
+    reference_setting: Option<Setting>,
     /// The study file's folder: relative paths start there.
     #[serde(skip)]
     pub dir: PathBuf,
@@ -188,26 +164,22 @@ impl StudyFile {
 
     /// Every combination of the grid, in file order (the last key varying fastest).
     pub fn settings(&self) -> Vec<Setting> {
+        // An absent key is one value: `None`, left to the config.
+        fn values<T: Copy>(list: Option<&Vec<T>>) -> Vec<Option<T>> {
+            list.map_or_else(|| vec![None], |v| v.iter().copied().map(Some).collect())
+        }
         let g = &self.settings;
-        let strings = |v: &Option<Vec<String>>| -> Vec<Option<String>> {
-            v.as_ref()
-                .map_or_else(|| vec![None], |v| v.iter().cloned().map(Some).collect())
-        };
         let mut out = Vec::new();
-        for method in strings(&g.method) {
-            for compounding in strings(&g.compounding) {
-                for accumulation in strings(&g.accumulation) {
-                    for spacing_mm in g
-                        .spacing_mm
-                        .as_ref()
-                        .map_or_else(|| vec![None], |v| v.iter().copied().map(Some).collect())
-                    {
+        for method in values(g.method.as_ref()) {
+            for compounding in values(g.compounding.as_ref()) {
+                for accumulation in values(g.accumulation.as_ref()) {
+                    for spacing_mm in values(g.spacing_mm.as_ref()) {
                         for fill_holes in g.fill_holes.clone().unwrap_or_else(|| vec![false]) {
-                            for backend in g.backend.clone().unwrap_or_else(|| vec!["auto".to_string()]) {
+                            for backend in g.backend.clone().unwrap_or_else(|| vec![BackendChoice::Auto]) {
                                 out.push(Setting {
-                                    method: method.clone(),
-                                    compounding: compounding.clone(),
-                                    accumulation: accumulation.clone(),
+                                    method,
+                                    compounding,
+                                    accumulation,
                                     spacing_mm,
                                     fill_holes,
                                     backend,
@@ -223,7 +195,7 @@ impl StudyFile {
 
     /// The reference setting, when the study names one.
     pub fn reference(&self) -> Option<Setting> {
-        self.reference_setting.clone().map(Setting::from)
+        self.reference_setting.clone()
     }
 
     /// The jobs: every input (globs expanded, sorted, duplicates once) times every setting, plus the
@@ -405,7 +377,15 @@ mod tests {
             ),
             (
                 "output = \"o\"\n[[input]]\npaths = [\"a\"]\n[settings]\nbackend = [\"tpu\"]\n",
-                "settings.backend",
+                "line 5, column 11",
+            ),
+            (
+                "output = \"o\"\n[[input]]\npaths = [\"a\"]\n[settings]\nbackend = [\"tpu\"]\n",
+                "\"tpu\" is not auto, gpu or cpu",
+            ),
+            (
+                "output = \"o\"\n[[input]]\npaths = [\"a\"]\n[reference_setting]\naccumulation = \"sum\"\n",
+                "\"sum\" is not order-free or plus",
             ),
             (
                 "output = \"o\"\n[[input]]\npaths = [\"a\"]\n[settings]\nspacing_mm = [0.0]\n",

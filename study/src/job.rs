@@ -17,54 +17,31 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 /// One combination of the settings grid. `None`: the input's PLUS config says (or, without one,
-/// `marus compound`'s default), exactly as the flag left out of `marus compound`.
+/// `marus compound`'s default), exactly as the flag left out of `marus compound`. Each choice reads
+/// and writes by its `marus compound` name (`pnn`, `order-free`, ...), in the study file as in a
+/// job's JSON.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Setting {
     /// `pnn`, `linear`, `vnn`.
-    pub method: Option<String>,
+    pub method: Option<Method>,
     /// `mean`, `max`, `latest`.
-    pub compounding: Option<String>,
+    pub compounding: Option<Compounding>,
     /// `plus`, `order-free`.
-    pub accumulation: Option<String>,
+    pub accumulation: Option<Accumulation>,
     /// Isotropic voxel spacing, mm.
     pub spacing_mm: Option<f64>,
     /// Hole filling on, or as the config says.
+    #[serde(default)]
     pub fill_holes: bool,
-    /// `auto`, `gpu`, `cpu`.
-    pub backend: String,
+    /// `auto` (the default), `gpu`, `cpu`.
+    #[serde(default)]
+    pub backend: BackendChoice,
 }
 
 impl Setting {
-    /// Checks every value, naming the first bad one.
+    /// Checks the values their types do not: the spacing.
     pub fn validate(&self) -> Result<(), String> {
-        let check = |key: &str, value: &Option<String>, ok: fn(&str) -> bool, expected: &str| match value {
-            Some(v) if !ok(v) => Err(format!("settings.{key} {v:?}: expected {expected}")),
-            _ => Ok(()),
-        };
-        check(
-            "method",
-            &self.method,
-            |v| Method::parse(v).is_some(),
-            "pnn, linear or vnn",
-        )?;
-        check(
-            "compounding",
-            &self.compounding,
-            |v| Compounding::parse(v).is_some(),
-            "mean, max or latest",
-        )?;
-        check(
-            "accumulation",
-            &self.accumulation,
-            |v| Accumulation::parse(v).is_some(),
-            "plus or order-free",
-        )?;
-        if BackendChoice::parse(&self.backend).is_none() {
-            return Err(format!(
-                "settings.backend {:?}: expected auto, gpu or cpu",
-                self.backend
-            ));
-        }
         if let Some(s) = self.spacing_mm
             && !(s.is_finite() && s >= 0.05)
         {
@@ -76,24 +53,28 @@ impl Setting {
     /// Whether the job may run on the GPU (`gpu`, or `auto` where there is one): such jobs share the
     /// one device, one at a time.
     pub fn may_use_gpu(&self) -> bool {
-        self.backend != "cpu"
+        self.backend != BackendChoice::Cpu
     }
 
     /// A file-name-safe name of the values the setting gives, e.g. `linear-order-free-0.5mm-holes-cpu`
     /// (what it leaves to the config is not named: `pnn-cpu`).
     pub fn name(&self) -> String {
-        let mut parts: Vec<String> = [&self.method, &self.compounding, &self.accumulation]
-            .into_iter()
-            .flatten()
-            .cloned()
-            .collect();
+        let mut parts: Vec<String> = [
+            self.method.map(Method::name),
+            self.compounding.map(Compounding::name),
+            self.accumulation.map(Accumulation::name),
+        ]
+        .into_iter()
+        .flatten()
+        .map(str::to_string)
+        .collect();
         if let Some(s) = self.spacing_mm {
             parts.push(format!("{s}mm"));
         }
         if self.fill_holes {
             parts.push("holes".to_string());
         }
-        parts.push(self.backend.clone());
+        parts.push(self.backend.name().to_string());
         parts.join("-")
     }
 }
@@ -320,24 +301,22 @@ pub fn run_job(job: &Job, output: &Path) -> Row {
 
 fn compound_into(job: &Job, output: &Path, started: Instant) -> anyhow::Result<Row> {
     let s = &job.setting;
-    // The setting is validated when the study is read; the same rule as `marus compound`'s flags.
     let overrides = ReconstructionOverrides {
-        method: s.method.as_deref().and_then(Method::parse),
-        compounding: s.compounding.as_deref().and_then(Compounding::parse),
-        accumulation: s.accumulation.as_deref().and_then(Accumulation::parse),
+        method: s.method,
+        compounding: s.compounding,
+        accumulation: s.accumulation,
         fill_holes: s.fill_holes,
         spacing_mm: s.spacing_mm,
     };
     let PlusFileReconstruction { plus, config, spec } =
         reconstruction_from_file(job.config.as_deref(), &overrides)?;
-    let backend = BackendChoice::parse(&s.backend).unwrap_or_default();
     let sequence = read_sequence(&job.input, &ReadLimits::default())
         .with_context(|| format!("reading sequence {}", job.input.display()))?;
     let frames = frames_from_sequence(&sequence, plus.as_ref(), &job.image_to_reference)
         .with_context(|| format!("placing the frames of {}", job.input.display()))?;
     drop(sequence);
     let options = CompounderOptions {
-        backend,
+        backend: s.backend,
         ..CompounderOptions::default()
     };
     let result = compound_job(
@@ -425,12 +404,13 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 /// Resets the process's peak resident memory (Linux: `clear_refs` 5), so that the peak read after a
 /// job is the job's when the process runs one job at a time. Elsewhere nothing happens, and the peak is
 /// the process's since it started.
-fn reset_peak_memory() {
+pub fn reset_peak_memory() {
     let _ = std::fs::write("/proc/self/clear_refs", "5");
 }
 
-/// The process's peak resident memory (Linux `VmHWM`), MiB.
-fn peak_memory_mib() -> Option<f64> {
+/// The process's peak resident memory since it started or since [`reset_peak_memory`] (Linux
+/// `VmHWM`), MiB; `None` where the system does not say.
+pub fn peak_memory_mib() -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
     let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;

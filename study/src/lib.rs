@@ -24,7 +24,7 @@ mod job;
 mod results;
 
 pub use file::{InputSpec, SettingsGrid, StudyError, StudyFile};
-pub use job::{Job, JobStatus, Row, Setting, run_job};
+pub use job::{Job, JobStatus, Row, Setting, peak_memory_mib, reset_peak_memory, run_job};
 pub use results::{RESULTS_COLUMNS, read_rows, write_results};
 
 use std::path::Path;
