@@ -132,12 +132,11 @@ impl CpuKernels {
         }
     }
 
-    /// The order-free sums of one frame: `state` holds the weights, `scratch` the weighted values.
-    /// Nearest frames take the paste's owner-per-voxel walk (a run's sum added once: 1.3-1.5x the
-    /// kernel mirror on the PLUS cases); trilinear ones the mirror, whose uncontended atomic additions
-    /// cost less than the walk's pixels on part borders, visited once per part (0.92-0.95x).
+    /// The order-free sums of one frame: `state` holds the weights, `scratch` the weighted values,
+    /// through the paste's owner-per-voxel walk (a voxel's or a cell's run of pixels added once), with
+    /// the `compound_sum` kernel's sums.
     fn sum(&mut self, slab: usize, p: &SplatParams) {
-        if cfg!(target_endian = "little") && p.mode[0] != splat_common::INTERPOLATION_LINEAR {
+        if cfg!(target_endian = "little") {
             let pixels: &[u8] = bytemuck::cast_slice(&self.pool);
             paste::sum_frame(
                 p,

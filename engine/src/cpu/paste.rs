@@ -14,13 +14,15 @@
 //!          (PLUS's FULL optimisation, the same integers as pixel_position)
 //! ```
 //!
-//! Trilinear pixels on a part's border reach voxels of both parts; each part applies only its own
-//! corners. The state equals `compound_splat::compound_sequential`'s (PLUS's single-threaded paster)
+//! Along a row, consecutive pixels fall into the same voxel (nearest) or the same cell of 8 voxels
+//! (trilinear) several times where pixels are finer than voxels: a voxel's or a cell's state is loaded
+//! once, updated in registers pixel by pixel, and stored when the row leaves it. Trilinear pixels on a
+//! part's border reach voxels of both parts; each part applies only its own corners. The state equals `compound_splat::compound_sequential`'s (PLUS's single-threaded paster)
 //! at any thread count and for any cut, without intermediate records: the work is O(contributions)
 //! plus two divisions per row and part. The GPU's sorted paste gets the same order by sorting.
 //!
 //! The order-free sums ([`sum_frame`]) take the same walk: with one owner per voxel they need no atomic
-//! additions, and a nearest run adds its pixels' sum once.
+//! additions, and a nearest run, or a cell's run of trilinear pixels, adds its sums once.
 
 use std::sync::atomic::{AtomicU32, Ordering};
 
@@ -28,8 +30,8 @@ use rayon::prelude::*;
 
 use super::compound_sum::FULL_WEIGHT;
 use super::splat_common::{
-    COMPOUNDING_MEAN, INTERPOLATION_LINEAR, apply_linear, apply_nearest, column_range, corner_used,
-    corner_voxel, corner_weights, row_segments,
+    COMPOUNDING_MAX, COMPOUNDING_MEAN, INTERPOLATION_LINEAR, MIN_COMPOUND_WEIGHT, apply_linear,
+    apply_nearest, column_range, corner_weights, row_segments,
 };
 use crate::compound::mask::RowSegments;
 use crate::layout::{FIXED_ONE, SUBTRACT_FLAG, SplatParams, pack_state, state_acc, state_value};
@@ -110,8 +112,9 @@ trait Sink: Sync {
     /// Consecutive pixels' `values` with their nearest voxels (`voxels`, [`OUTSIDE`] where the part
     /// does not own it).
     fn nearest(&self, p: &SplatParams, values: &[u8], voxels: &[u32]);
-    /// One pixel's trilinear contribution to the voxels of `cell`.
-    fn linear(&self, p: &SplatParams, cell: &LinearCell, value: u32);
+    /// Consecutive trilinear pixels' `values`, from fixed-point position `start` and `step` apart, in
+    /// paste order.
+    fn linear_pixels(&self, p: &SplatParams, values: &[u8], start: [i32; 3], step: [i32; 3], part: &Part);
 }
 
 /// A row's column intervals to paste: its two segments, or (for a [`Sink::UNION_OF_SEGMENTS`]) the
@@ -172,25 +175,14 @@ fn paste_row<S: Sink>(
             continue;
         }
         let start: [i32; 3] = std::array::from_fn(|a| at_row[a].wrapping_add(xs.wrapping_mul(step[a])));
+        let first_pixel = frame_start + row_start + xs as usize;
+        let values = &pixels[first_pixel..=first_pixel + (xe - xs) as usize];
         if linear {
-            let mut pos = start;
-            for x in xs..=xe {
-                let pixel = row_start + x as usize;
-                let value = u32::from(pixels[frame_start + pixel]);
-                if value >= p.mode[2]
-                    && let Some(cell) = LinearCell::of(p, pos, part)
-                {
-                    sink.linear(p, &cell, value);
-                }
-                for (coordinate, delta) in pos.iter_mut().zip(step) {
-                    *coordinate = coordinate.wrapping_add(delta);
-                }
-            }
+            sink.linear_pixels(p, values, start, step, part);
             continue;
         }
-        nearest_voxels(p, part, start, step, (xe - xs + 1) as usize, voxels);
-        let first_pixel = frame_start + row_start + xs as usize;
-        sink.nearest(p, &pixels[first_pixel..first_pixel + voxels.len()], voxels);
+        nearest_voxels(p, part, start, step, values.len(), voxels);
+        sink.nearest(p, values, voxels);
     }
 }
 
@@ -289,64 +281,203 @@ fn paste_nearest_runs(p: &SplatParams, values: &[u8], voxels: &[u32], state: &[A
     }
 }
 
-/// A trilinear pixel's cell: its lower corner, its 8 corner weights in PLUS's order, and which
-/// corners `part` owns (a bit per corner). The pixel takes part only if its whole cell is inside the
-/// volume (PLUS's bounds test), which is decided on the volume, not on the part.
-struct LinearCell {
-    base: [i32; 3],
-    weights: [i32; 8],
-    owned: u32,
+/// The cell (lower corner) and fixed-point fraction of a trilinear pixel at `pos`, if it takes part:
+/// its whole cell inside the volume (PLUS's bounds test, decided on the volume, not on a part) and a
+/// corner in the slab's z range.
+#[inline]
+fn cell_in_volume(p: &SplatParams, pos: [i32; 3]) -> Option<([i32; 3], [i32; 3])> {
+    let base = [pos[0] >> 14, pos[1] >> 14, pos[2] >> 14];
+    let frac = [
+        pos[0] & (FIXED_ONE - 1),
+        pos[1] & (FIXED_ONE - 1),
+        pos[2] & (FIXED_ONE - 1),
+    ];
+    if !(0..3).all(|a| base[a] >= 0 && base[a] + i32::from(frac[a] != 0) < p.dims[a] as i32) {
+        return None;
+    }
+    if base[2] + 1 < p.slab[0] as i32 || base[2] >= p.slab[1] as i32 {
+        return None;
+    }
+    Some((base, frac))
 }
 
-impl LinearCell {
-    #[inline]
-    fn of(p: &SplatParams, pos: [i32; 3], part: &Part) -> Option<Self> {
-        let base = [pos[0] >> 14, pos[1] >> 14, pos[2] >> 14];
-        let frac = [
-            pos[0] & (FIXED_ONE - 1),
-            pos[1] & (FIXED_ONE - 1),
-            pos[2] & (FIXED_ONE - 1),
-        ];
-        if !(0..3).all(|a| base[a] >= 0 && base[a] + i32::from(frac[a] != 0) < p.dims[a] as i32) {
-            return None;
+/// The corners of the cell at `base` that `part` owns, a bit per corner in PLUS's order: on the cut
+/// axis the part owns the cell's lower side, its upper side, or both.
+#[inline]
+fn owned_corners(part: &Part, base: [i32; 3]) -> u32 {
+    let a = part.axis;
+    let upper_side = UPPER_SIDE[a];
+    let mut owned = 0xFF;
+    if base[a] < part.lo[a] || base[a] >= part.hi[a] {
+        owned &= upper_side;
+    }
+    if base[a] + 1 < part.lo[a] || base[a] + 1 >= part.hi[a] {
+        owned &= !upper_side;
+    }
+    owned
+}
+
+/// Where the corners of one cell lie in the slab, and which of them a part reads and writes.
+struct CellCorners {
+    base: [i32; 3],
+    /// The corners this part owns inside the slab, a bit per corner in PLUS's order.
+    stored: u32,
+    /// Each stored corner's slab index.
+    index: [usize; 8],
+}
+
+impl CellCorners {
+    /// No cell: the first pixel of a row opens one.
+    fn none() -> Self {
+        Self {
+            base: [i32::MIN; 3],
+            stored: 0,
+            index: [0; 8],
         }
-        if base[2] + 1 < p.slab[0] as i32 || base[2] >= p.slab[1] as i32 {
-            return None;
-        }
-        // On the cut axis the part owns the cell's lower side, its upper side, or both.
-        let a = part.axis;
-        let upper_side = UPPER_SIDE[a];
-        let mut owned = 0xFF;
-        if base[a] < part.lo[a] || base[a] >= part.hi[a] {
-            owned &= upper_side;
-        }
-        if base[a] + 1 < part.lo[a] || base[a] + 1 >= part.hi[a] {
-            owned &= !upper_side;
-        }
-        Some(Self {
-            base,
-            weights: corner_weights(frac),
-            owned,
-        })
     }
 
-    /// The slab index of each corner in `take` (a bit mask over PLUS's corner order) with its number,
-    /// skipping corners outside the slab's z range (a cell can straddle the slab's lower or upper plane).
+    /// Makes the cell at `base` this one, calling `visit` with each corner it stores and its slab index.
     #[inline]
-    fn for_each_corner(&self, p: &SplatParams, mut take: u32, mut apply: impl FnMut(usize, usize)) {
-        let (nx, ny) = (p.dims[0] as i32, p.dims[1] as i32);
-        let z0 = p.slab[0] as i32;
-        // Visiting the set bits costs one unpredictable branch per pixel instead of one per corner.
-        while take != 0 {
-            let j = take.trailing_zeros() as usize;
-            take &= take - 1;
-            let v = corner_voxel(self.base, j);
-            if v[2] < z0 || v[2] >= p.slab[1] as i32 {
-                continue;
-            }
-            apply(j, (((v[2] - z0) * ny + v[1]) * nx + v[0]) as usize);
+    fn locate(&mut self, p: &SplatParams, base: [i32; 3], part: &Part, mut visit: impl FnMut(usize, usize)) {
+        let (nx, ny) = (p.dims[0] as isize, p.dims[1] as isize);
+        let (z0, z1) = (p.slab[0] as i32, p.slab[1] as i32);
+        // Corners with bit 0 clear lie on the cell's lower z plane, the others on its upper one: a cell
+        // can straddle the slab's lower or upper plane.
+        let lower = if (z0..z1).contains(&base[2]) { 0x55 } else { 0 };
+        let upper = if (z0..z1).contains(&(base[2] + 1)) {
+            0xAA
+        } else {
+            0
+        };
+        self.base = base;
+        self.stored = owned_corners(part, base) & (lower | upper);
+        // Signed: a cell straddling the slab's lower plane starts one plane below the slab.
+        let first = ((base[2] - z0) as isize * ny + base[1] as isize) * nx + base[0] as isize;
+        let mut corners = self.stored;
+        while corners != 0 {
+            let j = corners.trailing_zeros() as usize;
+            corners &= corners - 1;
+            // Corner j's offset from the lower corner: bit 2 is +x, bit 1 +y, bit 0 +z.
+            let offset = ((j >> 2) & 1) as isize + ((j >> 1) & 1) as isize * nx + (j & 1) as isize * nx * ny;
+            let i = (first + offset) as usize;
+            self.index[j] = i;
+            visit(j, i);
         }
     }
+
+    /// Calls `apply` with each stored corner of `mask` and its slab index.
+    #[inline]
+    fn each(&self, mask: u32, mut apply: impl FnMut(usize, usize)) {
+        let mut corners = mask & self.stored;
+        while corners != 0 {
+            let j = corners.trailing_zeros() as usize;
+            corners &= corners - 1;
+            apply(j, self.index[j]);
+        }
+    }
+}
+
+/// The 8 corner states of one cell in PLUS's running state, held while consecutive pixels of a row
+/// fall into it.
+struct OpenCell {
+    corners: CellCorners,
+    /// The corners a pixel changed.
+    touched: u32,
+    out: [u32; 8],
+    acc: [u32; 8],
+}
+
+impl OpenCell {
+    fn none() -> Self {
+        Self {
+            corners: CellCorners::none(),
+            touched: 0,
+            out: [0; 8],
+            acc: [0; 8],
+        }
+    }
+
+    /// Makes the cell at `base` the open one, reading the states of its corners that `part` owns.
+    fn open(&mut self, p: &SplatParams, state: &[AtomicU32], base: [i32; 3], part: &Part) {
+        self.touched = 0;
+        let (out, acc) = (&mut self.out, &mut self.acc);
+        self.corners.locate(p, base, part, |j, i| {
+            let s = state[i].load(Ordering::Relaxed);
+            out[j] = state_value(s);
+            acc[j] = state_acc(s);
+        });
+    }
+
+    fn store(&self, state: &[AtomicU32]) {
+        self.corners.each(self.touched, |j, i| {
+            state[i].store(pack_state(self.out[j], self.acc[j]), Ordering::Relaxed);
+        });
+    }
+}
+
+/// Trilinear pixels, from `start` and `step` apart, into PLUS's running state. Consecutive pixels of a
+/// row often share a cell (several pixels per voxel at coarse spacings): its 8 corner states are loaded
+/// once, updated pixel by pixel in paste order, and stored when the row leaves the cell. A row's
+/// positions lie on a line, so it never comes back to a cell it left, and the next cell's corners are
+/// loaded after the last one's are stored: every voxel still sees its contributions in PLUS's order.
+/// MAXIMUM and LATEST update a corner by a comparison and two selections; MEAN by PLUS's running
+/// quotient, a division.
+fn paste_linear_runs(
+    p: &SplatParams,
+    state: &[AtomicU32],
+    values: &[u8],
+    start: [i32; 3],
+    step: [i32; 3],
+    part: &Part,
+) {
+    let mean = p.mode[1] == COMPOUNDING_MEAN;
+    let latest = p.mode[1] != COMPOUNDING_MAX;
+    let reject_below = p.mode[2];
+    // Updated in place: moving the cell's arrays at every cell would cost more than its updates.
+    let mut cell = OpenCell::none();
+    let mut pos = start;
+    for &value in values {
+        let here = pos;
+        for (coordinate, delta) in pos.iter_mut().zip(step) {
+            *coordinate = coordinate.wrapping_add(delta);
+        }
+        let value = u32::from(value);
+        if value < reject_below {
+            continue;
+        }
+        let Some((base, frac)) = cell_in_volume(p, here) else {
+            continue;
+        };
+        if cell.corners.base != base {
+            cell.store(state);
+            cell.open(p, state, base, part);
+        }
+        let weights = corner_weights(frac);
+        let mut taken = 0u32;
+        let corners = weights
+            .iter()
+            .zip(cell.out.iter_mut().zip(&mut cell.acc))
+            .enumerate();
+        if mean {
+            for (j, (&w, (out, acc))) in corners {
+                if w != 0 {
+                    apply_linear(p, out, acc, value, w as u32);
+                    taken |= 1 << j;
+                }
+            }
+        } else {
+            for (j, (&w, (out, acc))) in corners {
+                let take = w >= MIN_COMPOUND_WEIGHT && (latest || value > *out);
+                if take {
+                    *out = value;
+                    *acc = (w as u32 * 256 + 8192) >> 14;
+                }
+                taken |= u32::from(take) << j;
+            }
+        }
+        cell.touched |= taken;
+    }
+    cell.store(state);
 }
 
 /// PLUS's running state: `(value << 16) | accumulation` per voxel, updated in paste order.
@@ -359,20 +490,8 @@ impl Sink for PlusState<'_> {
         paste_nearest_runs(p, values, voxels, self.0);
     }
 
-    #[inline]
-    fn linear(&self, p: &SplatParams, cell: &LinearCell, value: u32) {
-        // The used weights (about half of them for MAXIMUM and LATEST, which skip those below 1/8).
-        let mut take = 0u32;
-        for (j, &w) in cell.weights.iter().enumerate() {
-            take |= u32::from(corner_used(p, w)) << j;
-        }
-        let state = self.0;
-        cell.for_each_corner(p, take & cell.owned, |j, i| {
-            let s = state[i].load(Ordering::Relaxed);
-            let (mut out, mut acc) = (state_value(s), state_acc(s));
-            apply_linear(p, &mut out, &mut acc, value, cell.weights[j] as u32);
-            state[i].store(pack_state(out, acc), Ordering::Relaxed);
-        });
+    fn linear_pixels(&self, p: &SplatParams, values: &[u8], start: [i32; 3], step: [i32; 3], part: &Part) {
+        paste_linear_runs(p, self.0, values, start, step, part);
     }
 }
 
@@ -427,18 +546,70 @@ impl Sink for OrderFreeSums<'_> {
         }
     }
 
-    #[inline]
-    fn linear(&self, p: &SplatParams, cell: &LinearCell, value: u32) {
-        let mut take = 0u32;
-        let mut weights = [0u32; 8];
-        for (j, &corner) in cell.weights.iter().enumerate() {
-            weights[j] = ((corner * FULL_WEIGHT as i32 + FIXED_ONE / 2) >> 14) as u32;
-            take |= u32::from(weights[j] != 0) << j;
-        }
-        cell.for_each_corner(p, take & cell.owned, |j, i| {
-            self.add(i, weights[j], weights[j].wrapping_mul(value));
-        });
+    fn linear_pixels(&self, p: &SplatParams, values: &[u8], start: [i32; 3], step: [i32; 3], part: &Part) {
+        sum_linear_runs(p, self, values, start, step, part);
     }
+}
+
+/// The sums of one cell's 8 corners over consecutive pixels of a row, added to the volume's when the
+/// row leaves the cell.
+struct OpenSums {
+    corners: CellCorners,
+    weight: [u32; 8],
+    weighted: [u32; 8],
+}
+
+/// Trilinear pixels, from `start` and `step` apart, into the order-free sums: as
+/// [`paste_linear_runs`], a cell's 8 corner sums are kept while the row stays in it and added once
+/// when it leaves. Integer sums commute, so they are the kernel's; a zero weight adds nothing, so
+/// every corner is added to without a test, which the compiler can vectorise.
+fn sum_linear_runs(
+    p: &SplatParams,
+    sums: &OrderFreeSums<'_>,
+    values: &[u8],
+    start: [i32; 3],
+    step: [i32; 3],
+    part: &Part,
+) {
+    let flush = |cell: &OpenSums| {
+        cell.corners.each(0xFF, |j, i| {
+            if cell.weight[j] != 0 {
+                sums.add(i, cell.weight[j], cell.weighted[j]);
+            }
+        });
+    };
+    let reject_below = p.mode[2];
+    let mut cell = OpenSums {
+        corners: CellCorners::none(),
+        weight: [0; 8],
+        weighted: [0; 8],
+    };
+    let mut pos = start;
+    for &value in values {
+        let here = pos;
+        for (coordinate, delta) in pos.iter_mut().zip(step) {
+            *coordinate = coordinate.wrapping_add(delta);
+        }
+        let value = u32::from(value);
+        if value < reject_below {
+            continue;
+        }
+        let Some((base, frac)) = cell_in_volume(p, here) else {
+            continue;
+        };
+        if cell.corners.base != base {
+            flush(&cell);
+            cell.corners.locate(p, base, part, |_, _| {});
+            cell.weight = [0; 8];
+            cell.weighted = [0; 8];
+        }
+        let weights = corner_weights(frac);
+        // Whole arrays at a time, which the compiler makes vector operations.
+        let w = weights.map(|corner| ((corner * FULL_WEIGHT as i32 + FIXED_ONE / 2) >> 14) as u32);
+        cell.weight = std::array::from_fn(|j| cell.weight[j].wrapping_add(w[j]));
+        cell.weighted = std::array::from_fn(|j| cell.weighted[j].wrapping_add(w[j].wrapping_mul(value)));
+    }
+    flush(&cell);
 }
 
 /// The corners on the upper side of each axis, as bit masks over PLUS's corner order (bit 2 of a
