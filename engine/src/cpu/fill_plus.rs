@@ -33,6 +33,16 @@ pub struct VolumeStates<'a> {
     pub states: &'a [u32],
 }
 
+/// A voxel's grey level without hole filling: its value where it has a contribution, 0 elsewhere.
+#[inline]
+pub fn grey(state: u32) -> u8 {
+    if state_acc(state) != 0 {
+        state_value(state) as u8
+    } else {
+        0
+    }
+}
+
 /// The grey volume (x fastest): known voxels keep their value, holes get the first element that fills
 /// them, or 0. With `reach` (the elements' largest, `FillTable::reach`), holes that [`near_known`] marks
 /// out of reach are 0 without trying any element; without it every hole tries them (the same bytes,
@@ -43,9 +53,8 @@ pub fn fill_volume(
     weights: &[u32],
     reach: Option<u32>,
 ) -> Vec<u8> {
-    let grey = |s: u32| if state_acc(s) != 0 { state_value(s) } else { 0 };
     if elements.is_empty() {
-        return v.states.par_iter().map(|&s| grey(s) as u8).collect();
+        return v.states.par_iter().map(|&s| grey(s)).collect();
     }
     let [nx, ny, nz] = v.dims.map(|d| d as usize);
     let mut out = vec![0u8; nx * ny * nz];
@@ -57,7 +66,7 @@ pub fn fill_volume(
         .par_iter()
         .map(|&s| {
             if state_acc(s) != 0 {
-                KNOWN | grey(s) as u16
+                KNOWN | u16::from(grey(s))
             } else {
                 0
             }

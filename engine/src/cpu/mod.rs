@@ -169,6 +169,28 @@ impl CpuKernels {
         out
     }
 
+    /// The volume's grey levels without hole filling, straight from the slabs' states (or sums): no
+    /// copy of the states first, which at fine spacings is four times the volume's bytes.
+    fn grey_levels(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(self.state.iter().map(Vec::len).sum());
+        for (s, slab) in self.state.iter().enumerate() {
+            if self.sums {
+                out.par_extend(slab.par_iter().zip(&self.scratch[s]).map(|(w, wv)| {
+                    fill_plus::grey(resolve_sums::resolve_voxel(
+                        w.load(Ordering::Relaxed),
+                        wv.load(Ordering::Relaxed),
+                    ))
+                }));
+            } else {
+                out.par_extend(
+                    slab.par_iter()
+                        .map(|a| fill_plus::grey(a.load(Ordering::Relaxed))),
+                );
+            }
+        }
+        out
+    }
+
     fn vnn(&self, slab: usize, p: &VnnParams) {
         compound_vnn::compound_vnn(p, &self.pool, &self.rows, &self.scratch[slab], &self.state[slab]);
     }
@@ -273,6 +295,9 @@ impl Kernels for CpuKernels {
     // The per-slab parameters tile the volume for the GPU's bindings; the CPU fills the whole volume in
     // one pass (PLUS's f64 arithmetic, byte-identical to its output), so it needs only the elements.
     fn resolve(&mut self, _fill: &[FillParams]) -> Result<Vec<u8>, CompoundError> {
+        if self.elements.is_empty() {
+            return Ok(self.grey_levels());
+        }
         let states = self.plain_states();
         let volume = fill_plus::VolumeStates {
             dims: self.dims,
