@@ -561,7 +561,8 @@ struct OpenSums {
 
 /// Trilinear pixels, from `start` and `step` apart, into the order-free sums: as
 /// [`paste_linear_runs`], a cell's 8 corner sums are kept while the row stays in it and added once
-/// when it leaves. Integer sums commute, so they are the kernel's; a zero weight adds nothing, so
+/// when it leaves. Its pixel walk repeats [`paste_linear_runs`]'s on purpose: shared as an iterator or
+/// as a function taking the per-pixel work as a closure, both loops measured 5-28 % slower. Integer sums commute, so they are the kernel's; a zero weight adds nothing, so
 /// every corner is added to without a test, which the compiler can vectorise.
 fn sum_linear_runs(
     p: &SplatParams,
