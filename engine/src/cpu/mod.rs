@@ -154,38 +154,31 @@ impl CpuKernels {
     /// The voxel states of the volume (resolved from the sums in the order-free mode): the slabs tile it
     /// along z, so their states in order are the volume's.
     fn plain_states(&self) -> Vec<u32> {
-        let mut out = Vec::with_capacity(self.state.iter().map(Vec::len).sum());
-        if self.sums {
-            for (weight, weighted) in self.state.iter().zip(&self.scratch) {
-                out.par_extend(weight.par_iter().zip(weighted).map(|(w, wv)| {
-                    resolve_sums::resolve_voxel(w.load(Ordering::Relaxed), wv.load(Ordering::Relaxed))
-                }));
-            }
-        } else {
-            for slab in &self.state {
-                out.par_extend(slab.par_iter().map(|a| a.load(Ordering::Relaxed)));
-            }
-        }
-        out
+        self.map_states(|s| s)
     }
 
     /// The volume's grey levels without hole filling, straight from the slabs' states (or sums): no
     /// copy of the states first, which at fine spacings is four times the volume's bytes.
     fn grey_levels(&self) -> Vec<u8> {
+        self.map_states(fill_plus::grey)
+    }
+
+    /// `f` of every voxel's state, in the volume's order (the slabs tile it along z), the order-free
+    /// mode's sums resolved into a state first.
+    fn map_states<T: Send>(&self, f: impl Fn(u32) -> T + Sync + Send) -> Vec<T> {
         let mut out = Vec::with_capacity(self.state.iter().map(Vec::len).sum());
-        for (s, slab) in self.state.iter().enumerate() {
-            if self.sums {
-                out.par_extend(slab.par_iter().zip(&self.scratch[s]).map(|(w, wv)| {
-                    fill_plus::grey(resolve_sums::resolve_voxel(
+        if self.sums {
+            for (weight, weighted) in self.state.iter().zip(&self.scratch) {
+                out.par_extend(weight.par_iter().zip(weighted).map(|(w, wv)| {
+                    f(resolve_sums::resolve_voxel(
                         w.load(Ordering::Relaxed),
                         wv.load(Ordering::Relaxed),
                     ))
                 }));
-            } else {
-                out.par_extend(
-                    slab.par_iter()
-                        .map(|a| fill_plus::grey(a.load(Ordering::Relaxed))),
-                );
+            }
+        } else {
+            for slab in &self.state {
+                out.par_extend(slab.par_iter().map(|a| f(a.load(Ordering::Relaxed))));
             }
         }
         out

@@ -17,9 +17,10 @@
 //! Along a row, consecutive pixels fall into the same voxel (nearest) or the same cell of 8 voxels
 //! (trilinear) several times where pixels are finer than voxels: a voxel's or a cell's state is loaded
 //! once, updated in registers pixel by pixel, and stored when the row leaves it. Trilinear pixels on a
-//! part's border reach voxels of both parts; each part applies only its own corners. The state equals `compound_splat::compound_sequential`'s (PLUS's single-threaded paster)
-//! at any thread count and for any cut, without intermediate records: the work is O(contributions)
-//! plus two divisions per row and part. The GPU's sorted paste gets the same order by sorting.
+//! part's border reach voxels of both parts; each part applies only its own corners. The state equals
+//! `compound_splat::compound_sequential`'s (PLUS's single-threaded paster) at any thread count and for
+//! any cut, without intermediate records: the work is O(contributions) plus two divisions per row and
+//! part. The GPU's sorted paste gets the same order by sorting.
 //!
 //! The order-free sums ([`sum_frame`]) take the same walk: with one owner per voxel they need no atomic
 //! additions, and a nearest run, or a cell's run of trilinear pixels, adds its sums once.
@@ -561,9 +562,10 @@ struct OpenSums {
 
 /// Trilinear pixels, from `start` and `step` apart, into the order-free sums: as
 /// [`paste_linear_runs`], a cell's 8 corner sums are kept while the row stays in it and added once
-/// when it leaves. Its pixel walk repeats [`paste_linear_runs`]'s on purpose: shared as an iterator or
-/// as a function taking the per-pixel work as a closure, both loops measured 5-28 % slower. Integer sums commute, so they are the kernel's; a zero weight adds nothing, so
-/// every corner is added to without a test, which the compiler can vectorise.
+/// when it leaves. Integer sums commute, so they are the kernel's; a zero weight adds nothing, so every
+/// corner is added to without a test, which the compiler can vectorise. Its pixel walk repeats
+/// [`paste_linear_runs`]'s on purpose: shared as an iterator or as a function taking the per-pixel
+/// work as a closure, both loops measured 5-28 % slower.
 fn sum_linear_runs(
     p: &SplatParams,
     sums: &OrderFreeSums<'_>,
