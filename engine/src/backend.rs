@@ -116,6 +116,13 @@ pub trait Kernels {
         sums: bool,
         max_binding: u64,
     ) -> Result<(), CompoundError>;
+    /// Takes room for `bytes` more of frames before they arrive, so that the pool is not regrown (and
+    /// copied) while frames are added and its memory is committed before the first frame rather than
+    /// midway. A hint: a backend without a host pool ignores it.
+    fn reserve_frames(&mut self, bytes: u64) -> Result<(), CompoundError> {
+        let _ = bytes;
+        Ok(())
+    }
     /// Copies a frame into the pool.
     fn upload_frame(&mut self, image: &GrayImage) -> Result<FrameSlot, CompoundError>;
     /// Bytes of frames kept.
@@ -187,6 +194,9 @@ impl Kernels for Backend {
         max_binding: u64,
     ) -> Result<(), CompoundError> {
         self.inner_mut().allocate(dims, slabs, fill, sums, max_binding)
+    }
+    fn reserve_frames(&mut self, bytes: u64) -> Result<(), CompoundError> {
+        self.inner_mut().reserve_frames(bytes)
     }
     fn upload_frame(&mut self, image: &GrayImage) -> Result<FrameSlot, CompoundError> {
         self.inner_mut().upload_frame(image)

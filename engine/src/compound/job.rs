@@ -195,8 +195,12 @@ pub fn compound_job<S: FrameSource + ?Sized>(
     for (segment, correction) in job.corrections {
         compounder.set_segment_correction(*segment, *correction);
     }
-    let inserting = Instant::now();
     let step = job.config.skip_interval.max(1) as usize;
+    compounder.reserve_frames((0..frames.len()).step_by(step).filter_map(|i| {
+        let placement = frames.placement(i);
+        placement.valid.then_some((placement.width, placement.height))
+    }))?;
+    let inserting = Instant::now();
     let batch = job.options.batch_frames.max(1);
     let total = frames.len();
     let mut skipped_by_interval = 0;
@@ -354,6 +358,37 @@ mod tests {
         assert_eq!(result.frames_skipped_by_interval, 40 - 14);
         assert_eq!(result.stats.frames_accepted, 14);
         assert_eq!(result.accumulation.map(|a| a.len()), Some(expected.voxels.len()));
+    }
+
+    /// A job whose frames exceed the frame-memory cap reserves only up to the cap and fails on the
+    /// first frame past it with the cap's error, naming the bytes.
+    #[test]
+    fn frames_past_the_cap_fail_with_the_cap_error() {
+        let source = Generated { broken: None };
+        let geometry = auto_half_millimetre();
+        let config = config(1);
+        let options = CompounderOptions {
+            max_frame_bytes: 5 * 60 * 50,
+            ..options()
+        };
+        let job = CompoundJob {
+            config: &config,
+            geometry: &geometry,
+            options: &options,
+            corrections: &[],
+            accumulation: false,
+        };
+        let error = compound_job(&source, &job, |_, _| {}).unwrap_err();
+        assert!(
+            matches!(
+                error,
+                CompoundError::FrameMemory {
+                    needed_bytes: 18_000,
+                    cap_bytes: 15_000
+                }
+            ),
+            "{error}"
+        );
     }
 
     /// A source's bad frame fails the job with the frame's index, not a panic.

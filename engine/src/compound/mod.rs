@@ -127,6 +127,12 @@ pub enum CompoundError {
         /// Bytes requested.
         bytes: u64,
     },
+    /// The host could not allocate the room for a job's frames.
+    #[error("keeping the job's frames needs {bytes} bytes of host memory, which could not be allocated")]
+    FramePoolMemory {
+        /// Bytes requested.
+        bytes: u64,
+    },
     /// Kept frames would exceed the frame-memory cap.
     #[error("keeping {needed_bytes} bytes of frames exceeds the frame memory cap of {cap_bytes} bytes")]
     FrameMemory {
@@ -310,6 +316,23 @@ impl Compounder {
     /// Counters so far.
     pub fn stats(&self) -> &CompoundStats {
         &self.stats
+    }
+
+    /// Takes room in the backend's frame pool for frames of these sizes (columns, rows) before they are
+    /// added: a job that knows its frames commits their memory up front (a run then does not stop midway
+    /// for lack of it, and adding a frame is one copy). Room beyond the frame-memory cap is not taken;
+    /// the cap is enforced when a frame is added.
+    pub fn reserve_frames(
+        &mut self,
+        sizes: impl IntoIterator<Item = (u32, u32)>,
+    ) -> Result<(), CompoundError> {
+        let kept = self.kernels.frame_bytes();
+        let wanted: u64 = sizes
+            .into_iter()
+            .map(|(w, h)| (u64::from(w) * u64::from(h)).div_ceil(4) * 4)
+            .sum();
+        let room = wanted.min(self.options.max_frame_bytes.saturating_sub(kept));
+        self.kernels.reserve_frames(room)
     }
 
     /// Keeps `frame` for compounding (its image goes to the backend's frame pool once). Invalid

@@ -32,7 +32,7 @@ use std::sync::atomic::{AtomicU32, Ordering};
 
 use rayon::prelude::*;
 
-use crate::backend::{BackendInfo, BackendKind, Dispatch, FrameSlot, Kernels, RunReport, pack_pixels_into};
+use crate::backend::{BackendInfo, BackendKind, Dispatch, FrameSlot, Kernels, RunReport};
 use crate::compound::CompoundError;
 use crate::compound::fill::FillTable;
 use crate::compound::mask::RowSegments;
@@ -223,14 +223,41 @@ impl Kernels for CpuKernels {
         Ok(())
     }
 
+    fn reserve_frames(&mut self, bytes: u64) -> Result<(), CompoundError> {
+        let failed = || CompoundError::FramePoolMemory { bytes };
+        let words = usize::try_from(bytes.div_ceil(4)).map_err(|_| failed())?;
+        self.pool.try_reserve_exact(words).map_err(|_| failed())?;
+        // One store per 4 KiB page commits the room now (as `zeroed_states` does for the volume), so
+        // the frames' copies pay no page faults; `upload_frame` overwrites it.
+        self.pool
+            .spare_capacity_mut()
+            .par_chunks_mut(1024)
+            .for_each(|page| page[0] = std::mem::MaybeUninit::new(0));
+        Ok(())
+    }
+
     fn upload_frame(&mut self, image: &GrayImage) -> Result<FrameSlot, CompoundError> {
         let word_offset = u32::try_from(self.pool.len()).map_err(|_| CompoundError::FrameMemory {
             needed_bytes: self.pool.len() as u64 * 4,
             cap_bytes: u64::from(u32::MAX) * 4,
         })?;
-        let start = self.pool.len();
-        self.pool.resize(start + image.pixels().len().div_ceil(4), 0);
-        pack_pixels_into(image.pixels(), &mut self.pool[start..]);
+        let pixels = image.pixels();
+        let words = pixels.len().div_ceil(4);
+        self.pool
+            .try_reserve(words)
+            .map_err(|_| CompoundError::FramePoolMemory {
+                bytes: (self.pool.len() + words) as u64 * 4,
+            })?;
+        // Packed as `pack_pixels_into` does, written once (no zero fill first).
+        let whole = pixels.chunks_exact(4);
+        let tail = whole.remainder();
+        self.pool
+            .extend(whole.map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])));
+        if !tail.is_empty() {
+            let mut last = [0u8; 4];
+            last[..tail.len()].copy_from_slice(tail);
+            self.pool.push(u32::from_le_bytes(last));
+        }
         Ok(FrameSlot { pool: 0, word_offset })
     }
 
@@ -310,5 +337,52 @@ impl Kernels for CpuKernels {
 
     fn states(&mut self) -> Result<Vec<u32>, CompoundError> {
         Ok(self.plain_states())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::pack_pixels;
+
+    fn image(width: u32, height: u32, seed: u32) -> GrayImage {
+        let pixels = (0..width * height)
+            .map(|k| ((k * 37 + seed * 11) % 251) as u8)
+            .collect();
+        GrayImage::new(width, height, pixels).unwrap()
+    }
+
+    /// Frames added after their room was reserved land in it without the pool being regrown, packed as
+    /// `pack_pixels` packs them, each from its own word on (odd sizes padded to whole words).
+    #[test]
+    fn reserved_frames_fill_the_room_in_place_and_pack_as_before() {
+        let frames = [image(5, 3, 1), image(60, 50, 2), image(7, 1, 3)];
+        let words: usize = frames.iter().map(|f| f.pixels().len().div_ceil(4)).sum();
+        let mut kernels = CpuKernels::new();
+        kernels.reserve_frames(words as u64 * 4).unwrap();
+        let room = kernels.pool.capacity();
+        assert_eq!(room, words, "room taken, in words");
+        let mut expected = Vec::new();
+        for frame in &frames {
+            let slot = kernels.upload_frame(frame).unwrap();
+            assert_eq!(slot.word_offset as usize, expected.len());
+            expected.extend(pack_pixels(frame.pixels()));
+        }
+        assert_eq!(kernels.pool.capacity(), room, "the pool was regrown");
+        assert_eq!(kernels.frame_bytes(), words as u64 * 4);
+        let differing = kernels.pool.iter().zip(&expected).filter(|(a, b)| a != b).count();
+        assert_eq!((kernels.pool.len(), differing), (expected.len(), 0));
+    }
+
+    /// Room that cannot be had is an error naming the bytes, not an abort.
+    #[test]
+    fn unobtainable_frame_room_is_an_error() {
+        let mut kernels = CpuKernels::new();
+        let error = kernels.reserve_frames(1 << 62).unwrap_err();
+        assert!(
+            matches!(error, CompoundError::FramePoolMemory { bytes } if bytes == 1 << 62),
+            "{error}"
+        );
+        assert!(error.to_string().contains(&(1u64 << 62).to_string()), "{error}");
     }
 }

@@ -114,7 +114,7 @@ trait Sink: Sync {
     /// does not own it).
     fn nearest(&self, p: &SplatParams, values: &[u8], voxels: &[u32]);
     /// Consecutive trilinear pixels' `values`, from fixed-point position `start` and `step` apart, in
-    /// paste order.
+    /// paste order, every one with its cell inside the volume and a corner in the slab.
     fn linear_pixels(&self, p: &SplatParams, values: &[u8], start: [i32; 3], step: [i32; 3], part: &Part);
 }
 
@@ -167,7 +167,25 @@ fn paste_row<S: Sink>(
             part.hi[a] * FIXED_ONE - FIXED_ONE / 2 - 1,
         )
     };
-    let [reach_first, reach_last] = column_range(at_row[a], step[a], reach_lo, reach_hi);
+    let [mut reach_first, mut reach_last] = column_range(at_row[a], step[a], reach_lo, reach_hi);
+    if linear {
+        // PLUS's bounds test of a trilinear pixel, its whole cell inside the volume (`floor(position) +
+        // (fraction != 0) < dims` on each axis, that is `0 <= position <= (dims - 1) * FIXED_ONE`), and a
+        // corner in the slab's z range (`floor(z)` in `[slab start - 1, slab end - 1]`), are linear
+        // bounds on the position, which is affine along the row: the columns that pass are one interval
+        // per axis, so the pixels are not tested one by one.
+        let in_volume = (0..3).map(|axis| (axis, 0, (p.dims[axis] as i32 - 1) * FIXED_ONE));
+        let in_slab = (
+            2,
+            (p.slab[0] as i32 - 1) * FIXED_ONE,
+            p.slab[1] as i32 * FIXED_ONE - 1,
+        );
+        for (axis, lo, hi) in in_volume.chain([in_slab]) {
+            let [first, last] = column_range(at_row[axis], step[axis], lo, hi);
+            reach_first = reach_first.max(first);
+            reach_last = reach_last.min(last);
+        }
+    }
     let row_start = y as usize * p.image[0] as usize;
     for [first, last] in row_intervals::<S>(row) {
         let xs = first.max(0).max(reach_first);
@@ -282,24 +300,10 @@ fn paste_nearest_runs(p: &SplatParams, values: &[u8], voxels: &[u32], state: &[A
     }
 }
 
-/// The cell (lower corner) and fixed-point fraction of a trilinear pixel at `pos`, if it takes part:
-/// its whole cell inside the volume (PLUS's bounds test, decided on the volume, not on a part) and a
-/// corner in the slab's z range.
+/// The cell (lower corner) and fixed-point fraction of a trilinear pixel at `pos`.
 #[inline]
-fn cell_in_volume(p: &SplatParams, pos: [i32; 3]) -> Option<([i32; 3], [i32; 3])> {
-    let base = [pos[0] >> 14, pos[1] >> 14, pos[2] >> 14];
-    let frac = [
-        pos[0] & (FIXED_ONE - 1),
-        pos[1] & (FIXED_ONE - 1),
-        pos[2] & (FIXED_ONE - 1),
-    ];
-    if !(0..3).all(|a| base[a] >= 0 && base[a] + i32::from(frac[a] != 0) < p.dims[a] as i32) {
-        return None;
-    }
-    if base[2] + 1 < p.slab[0] as i32 || base[2] >= p.slab[1] as i32 {
-        return None;
-    }
-    Some((base, frac))
+fn cell_at(pos: [i32; 3]) -> ([i32; 3], [i32; 3]) {
+    (pos.map(|c| c >> 14), pos.map(|c| c & (FIXED_ONE - 1)))
 }
 
 /// The corners of the cell at `base` that `part` owns, a bit per corner in PLUS's order: on the cut
@@ -325,15 +329,22 @@ struct CellCorners {
     stored: u32,
     /// Each stored corner's slab index.
     index: [usize; 8],
+    /// Each corner's slab index less its cell's lower corner's (bit 2 of a corner's number is +x, bit 1
+    /// +y, bit 0 +z), worked out once per row rather than at every cell.
+    offsets: [isize; 8],
 }
 
 impl CellCorners {
-    /// No cell: the first pixel of a row opens one.
-    fn none() -> Self {
+    /// No cell yet, in the volume of `p`: the first pixel of a row opens one.
+    fn none(p: &SplatParams) -> Self {
+        let (nx, ny) = (p.dims[0] as isize, p.dims[1] as isize);
         Self {
             base: [i32::MIN; 3],
             stored: 0,
             index: [0; 8],
+            offsets: std::array::from_fn(|j| {
+                ((j >> 2) & 1) as isize + ((j >> 1) & 1) as isize * nx + (j & 1) as isize * nx * ny
+            }),
         }
     }
 
@@ -354,13 +365,19 @@ impl CellCorners {
         self.stored = owned_corners(part, base) & (lower | upper);
         // Signed: a cell straddling the slab's lower plane starts one plane below the slab.
         let first = ((base[2] - z0) as isize * ny + base[1] as isize) * nx + base[0] as isize;
+        if self.stored == 0xFF {
+            // The usual cell, inside the part and the slab: all 8 corners, without the bit loop.
+            for (j, (index, &offset)) in self.index.iter_mut().zip(&self.offsets).enumerate() {
+                *index = (first + offset) as usize;
+                visit(j, *index);
+            }
+            return;
+        }
         let mut corners = self.stored;
         while corners != 0 {
             let j = corners.trailing_zeros() as usize;
             corners &= corners - 1;
-            // Corner j's offset from the lower corner: bit 2 is +x, bit 1 +y, bit 0 +z.
-            let offset = ((j >> 2) & 1) as isize + ((j >> 1) & 1) as isize * nx + (j & 1) as isize * nx * ny;
-            let i = (first + offset) as usize;
+            let i = (first + self.offsets[j]) as usize;
             self.index[j] = i;
             visit(j, i);
         }
@@ -389,9 +406,9 @@ struct OpenCell {
 }
 
 impl OpenCell {
-    fn none() -> Self {
+    fn none(p: &SplatParams) -> Self {
         Self {
-            corners: CellCorners::none(),
+            corners: CellCorners::none(p),
             touched: 0,
             out: [0; 8],
             acc: [0; 8],
@@ -435,7 +452,7 @@ fn paste_linear_runs(
     let latest = p.mode[1] != COMPOUNDING_MAX;
     let reject_below = p.mode[2];
     // Updated in place: moving the cell's arrays at every cell would cost more than its updates.
-    let mut cell = OpenCell::none();
+    let mut cell = OpenCell::none(p);
     let mut pos = start;
     for &value in values {
         let here = pos;
@@ -446,9 +463,7 @@ fn paste_linear_runs(
         if value < reject_below {
             continue;
         }
-        let Some((base, frac)) = cell_in_volume(p, here) else {
-            continue;
-        };
+        let (base, frac) = cell_at(here);
         if cell.corners.base != base {
             cell.store(state);
             cell.open(p, state, base, part);
@@ -583,7 +598,7 @@ fn sum_linear_runs(
     };
     let reject_below = p.mode[2];
     let mut cell = OpenSums {
-        corners: CellCorners::none(),
+        corners: CellCorners::none(p),
         weight: [0; 8],
         weighted: [0; 8],
     };
@@ -597,9 +612,7 @@ fn sum_linear_runs(
         if value < reject_below {
             continue;
         }
-        let Some((base, frac)) = cell_in_volume(p, here) else {
-            continue;
-        };
+        let (base, frac) = cell_at(here);
         if cell.corners.base != base {
             flush(&cell);
             cell.corners.locate(p, base, part, |_, _| {});
