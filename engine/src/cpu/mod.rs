@@ -346,7 +346,7 @@ mod tests {
     use crate::backend::pack_pixels;
 
     fn image(width: u32, height: u32, seed: u32) -> GrayImage {
-        let pixels = (0..width * height)
+        let pixels: Vec<u8> = (0..width * height)
             .map(|k| ((k * 37 + seed * 11) % 251) as u8)
             .collect();
         GrayImage::new(width, height, pixels).unwrap()
