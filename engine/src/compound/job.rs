@@ -360,25 +360,28 @@ mod tests {
         assert_eq!(result.accumulation.map(|a| a.len()), Some(expected.voxels.len()));
     }
 
+    /// The error of a job over every frame of `source`, without corrections, which must fail.
+    fn failed_job(source: &Generated, options: &CompounderOptions) -> CompoundError {
+        let (geometry, config) = (auto_half_millimetre(), config(1));
+        let job = CompoundJob {
+            config: &config,
+            geometry: &geometry,
+            options,
+            corrections: &[],
+            accumulation: false,
+        };
+        compound_job(source, &job, |_, _| {}).unwrap_err()
+    }
+
     /// A job whose frames exceed the frame-memory cap reserves only up to the cap and fails on the
     /// first frame past it with the cap's error, naming the bytes.
     #[test]
     fn frames_past_the_cap_fail_with_the_cap_error() {
-        let source = Generated { broken: None };
-        let geometry = auto_half_millimetre();
-        let config = config(1);
         let options = CompounderOptions {
             max_frame_bytes: 5 * 60 * 50,
             ..options()
         };
-        let job = CompoundJob {
-            config: &config,
-            geometry: &geometry,
-            options: &options,
-            corrections: &[],
-            accumulation: false,
-        };
-        let error = compound_job(&source, &job, |_, _| {}).unwrap_err();
+        let error = failed_job(&Generated { broken: None }, &options);
         assert!(
             matches!(
                 error,
@@ -394,17 +397,7 @@ mod tests {
     /// A source's bad frame fails the job with the frame's index, not a panic.
     #[test]
     fn a_bad_frame_names_its_index() {
-        let source = Generated { broken: Some(7) };
-        let geometry = auto_half_millimetre();
-        let (config, options) = (config(1), options());
-        let job = CompoundJob {
-            config: &config,
-            geometry: &geometry,
-            options: &options,
-            corrections: &[],
-            accumulation: false,
-        };
-        let error = compound_job(&source, &job, |_, _| {}).unwrap_err();
+        let error = failed_job(&Generated { broken: Some(7) }, &options());
         assert!(
             matches!(error, CompoundError::BadFrame { index: 7, .. }),
             "{error}"
