@@ -123,7 +123,11 @@ proptest! {
             for pose in &poses {
                 let Some(mut p) = params_of(pose, &config) else { continue };
                 p.slab = [slab[0], slab[1], 0, 0];
-                compound_sequential(&p, &pool, &rows, &mut sequential);
+                // PLUS's loop with PLUS's own rejection threshold: the parameters may raise it where
+                // that provably changes nothing (trilinear MAXIMUM's 0-valued pixels).
+                let mut plus = p;
+                plus.mode[2] = config.mask.reject_below();
+                compound_sequential(&plus, &pool, &rows, &mut sequential);
                 paste_frame(&p, bytes, &rows, &parallel, &mut scratch);
                 paste_sorted(&p, &pool, &rows, &key, &sorted, &sort_buffers);
                 placed.push(p);

@@ -172,7 +172,7 @@ impl PixelMask {
 
     /// Pixels with a value below this are rejected (0 = none rejected): PLUS rejects `v < threshold`,
     /// which for integer `v` is `v < ceil(threshold)`.
-    pub(crate) fn reject_below(&self) -> u32 {
+    pub fn reject_below(&self) -> u32 {
         match self.pixel_rejection_threshold {
             Some(t) if t.is_finite() => t.ceil().clamp(0.0, 256.0) as u32,
             Some(t) if t == f64::INFINITY => 256,

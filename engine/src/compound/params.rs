@@ -9,7 +9,7 @@
 
 use nalgebra::{Matrix2, Matrix3, Matrix4, Vector3};
 
-use super::config::{CompoundConfig, Method};
+use super::config::{CompoundConfig, Compounding, Method};
 use crate::layout::{FIXED_ONE, SplatParams, VNN_ONE, VnnParams};
 
 /// Positions must stay this far inside i32 so that `t + row * y + column * x` cannot overflow, and
@@ -117,6 +117,15 @@ pub fn splat_frame(
         let l1: f64 = pinv.row(row).iter().map(|v| v.abs()).sum();
         (reach * l1).floor().min(limit) as u32 + 1
     };
+    // A trilinear MAXIMUM corner takes a pixel only where the pixel is larger than the corner's value,
+    // which a 0 never is, so PLUS's paste leaves 0-valued pixels no trace: every backend passes over
+    // them (half of a typical frame, its dark outside) as if rejected, with the same result. Nearest
+    // MAXIMUM still counts them in a voxel's accumulation, and LATEST and MEAN take them.
+    let reject_below = if config.method == Method::Linear && config.compounding == Compounding::Maximum {
+        config.mask.reject_below().max(1)
+    } else {
+        config.mask.reject_below()
+    };
     let params = SplatParams {
         volume_from_image_x: x,
         volume_from_image_y: y,
@@ -128,7 +137,7 @@ pub fn splat_frame(
         mode: [
             u32::from(config.method == Method::Linear),
             config.compounding.code(),
-            config.mask.reject_below(),
+            reject_below,
             u32::from(config.optimization == super::config::PlusOptimization::None),
         ],
     };

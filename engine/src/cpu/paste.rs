@@ -450,10 +450,7 @@ fn paste_linear_runs(
 ) {
     let mean = p.mode[1] == COMPOUNDING_MEAN;
     let latest = p.mode[1] != COMPOUNDING_MAX;
-    // MAXIMUM takes a pixel only where it is larger than the corner's value, which a 0 never is: those
-    // pixels (half of PLUS's SpinePhantom frames, the dark outside of the image) change nothing and are
-    // passed over before their weights are computed or their cell is opened.
-    let reject_below = if latest { p.mode[2] } else { p.mode[2].max(1) };
+    let reject_below = p.mode[2];
     // Updated in place: moving the cell's arrays at every cell would cost more than its updates.
     let mut cell = OpenCell::none(p);
     let mut pos = start;
