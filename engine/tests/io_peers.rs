@@ -142,6 +142,57 @@ print(*data.shape, data[2, 1, 0], data[5, 3, 2], data.dtype)
     );
 }
 
+/// A volume larger than one compression chunk (the writers compress chunks in parallel and join them
+/// into one zlib or gzip stream): SimpleITK and pynrrd read every voxel back; the sum of the voxels
+/// weighted by their index must match (one wrong or shifted byte changes it).
+#[test]
+fn simpleitk_and_pynrrd_read_volumes_of_many_compression_chunks() {
+    let geometry =
+        VolumeGeometry::new(Vector3::new(1.0, 2.0, 3.0), Vector3::repeat(0.2), [160, 150, 120]).unwrap();
+    // Dark runs and noise, as a sweep's volume has, so the chunks compress unevenly.
+    let voxels: Vec<u8> = (0..geometry.voxel_count())
+        .map(|i| {
+            if (i / 50_000) % 2 == 0 {
+                0
+            } else {
+                ((i * 2_654_435_761) >> 13) as u8
+            }
+        })
+        .collect();
+    let expected: u64 = voxels
+        .iter()
+        .enumerate()
+        .map(|(i, &v)| (i as u64 % 1000) * u64::from(v))
+        .sum();
+    let volume = Volume { geometry, voxels };
+    let dir = tempfile::tempdir().unwrap();
+    for (name, readers) in [("big.mha", 1), ("big.nrrd", 2)] {
+        let path = dir.path().join(name);
+        write_volume(&path, &volume, VolumeWriteOptions { compress: true }).unwrap();
+        let out = python(&format!(
+            r"
+import numpy as np, SimpleITK as sitk
+a = sitk.GetArrayFromImage(sitk.ReadImage(r'{0}')).ravel().astype(np.uint64)
+print(int(((np.arange(a.size, dtype=np.uint64) % 1000) * a).sum()))
+if r'{0}'.endswith('.nrrd'):
+    import nrrd
+    d, _ = nrrd.read(r'{0}', index_order='C')
+    d = d.ravel().astype(np.uint64)
+    print(int(((np.arange(d.size, dtype=np.uint64) % 1000) * d).sum()))
+",
+            path.display()
+        ));
+        for (reader, line) in ["SimpleITK", "pynrrd"].iter().zip(out.lines()) {
+            assert_eq!(
+                line.trim().parse::<u64>().unwrap(),
+                expected,
+                "{reader} reading {name}"
+            );
+        }
+        assert_eq!(out.lines().count(), readers, "{name}");
+    }
+}
+
 #[test]
 fn we_read_what_simpleitk_writes() {
     let dir = tempfile::tempdir().unwrap();

@@ -43,6 +43,7 @@
 //! - not read: `ElementDataFile = LIST` or slice-file patterns, `BinaryData = False`, NRRD `bzip2`
 //!   and `hex` encodings, 3D frames in sequences, 4D volumes (all give [`IoError::Unsupported`]).
 
+mod deflate;
 mod element;
 mod error;
 mod frames;

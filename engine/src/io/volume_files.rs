@@ -11,14 +11,14 @@
 
 use std::fmt::Write as _;
 use std::fs::File;
-use std::io::{BufReader, Write};
+use std::io::BufReader;
 use std::path::{Path, PathBuf};
 
 use flate2::Compression;
-use flate2::write::{GzEncoder, ZlibEncoder};
 use nalgebra::{Matrix3, Vector3};
 
 use crate::geometry::VolumeGeometry;
+use crate::io::deflate;
 use crate::io::element::{
     ConversionStats, ElementType, PixelConversion, channels_convertible, convert_to_f64, convert_to_u8,
 };
@@ -496,14 +496,8 @@ fn write_raw_volume(
     let format = format_of(path)?;
     let payload = if options.compress {
         let compressed = match format {
-            Format::Mha | Format::Mhd => {
-                let mut enc = ZlibEncoder::new(Vec::new(), Compression::fast());
-                enc.write_all(bytes).and_then(|()| enc.finish())
-            }
-            Format::Nrrd | Format::Nhdr => {
-                let mut enc = GzEncoder::new(Vec::new(), Compression::fast());
-                enc.write_all(bytes).and_then(|()| enc.finish())
-            }
+            Format::Mha | Format::Mhd => deflate::zlib(bytes, Compression::fast()),
+            Format::Nrrd | Format::Nhdr => deflate::gzip(bytes, Compression::fast()),
         };
         Some(compressed.map_err(|e| os_error(path, e))?)
     } else {
