@@ -226,25 +226,21 @@ impl Kernels for Backend {
 
 /// Packs u8 pixels into little-endian u32 words (4 pixels per word), zero-padded.
 pub fn pack_pixels(pixels: &[u8]) -> Vec<u32> {
-    let mut words = vec![0; pixels.len().div_ceil(4)];
-    pack_pixels_into(pixels, &mut words);
+    let mut words = Vec::with_capacity(pixels.len().div_ceil(4));
+    pack_pixels_onto(pixels, &mut words);
     words
 }
 
-/// [`pack_pixels`] into `words` (at least `pixels.len().div_ceil(4)` long), without an intermediate
-/// vector: four whole bytes at a time, which the compiler turns into a copy on little-endian machines.
-pub fn pack_pixels_into(pixels: &[u8], words: &mut [u32]) {
+/// Appends [`pack_pixels`]'s words to `words`, each written once (no zero fill first): four whole bytes
+/// at a time, which the compiler turns into a copy on little-endian machines.
+pub fn pack_pixels_onto(pixels: &[u8], words: &mut Vec<u32>) {
     let whole = pixels.chunks_exact(4);
     let tail = whole.remainder();
-    let mut written = 0;
-    for (word, c) in words.iter_mut().zip(whole) {
-        *word = u32::from_le_bytes([c[0], c[1], c[2], c[3]]);
-        written += 1;
-    }
+    words.extend(whole.map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])));
     if !tail.is_empty() {
-        let mut b = [0u8; 4];
-        b[..tail.len()].copy_from_slice(tail);
-        words[written] = u32::from_le_bytes(b);
+        let mut last = [0u8; 4];
+        last[..tail.len()].copy_from_slice(tail);
+        words.push(u32::from_le_bytes(last));
     }
 }
 

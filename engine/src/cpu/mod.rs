@@ -32,7 +32,7 @@ use std::sync::atomic::{AtomicU32, Ordering};
 
 use rayon::prelude::*;
 
-use crate::backend::{BackendInfo, BackendKind, Dispatch, FrameSlot, Kernels, RunReport};
+use crate::backend::{BackendInfo, BackendKind, Dispatch, FrameSlot, Kernels, RunReport, pack_pixels_onto};
 use crate::compound::CompoundError;
 use crate::compound::fill::FillTable;
 use crate::compound::mask::RowSegments;
@@ -248,16 +248,7 @@ impl Kernels for CpuKernels {
             .map_err(|_| CompoundError::FramePoolMemory {
                 bytes: (self.pool.len() + words) as u64 * 4,
             })?;
-        // Packed as `pack_pixels_into` does, written once (no zero fill first).
-        let whole = pixels.chunks_exact(4);
-        let tail = whole.remainder();
-        self.pool
-            .extend(whole.map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])));
-        if !tail.is_empty() {
-            let mut last = [0u8; 4];
-            last[..tail.len()].copy_from_slice(tail);
-            self.pool.push(u32::from_le_bytes(last));
-        }
+        pack_pixels_onto(pixels, &mut self.pool);
         Ok(FrameSlot { pool: 0, word_offset })
     }
 
@@ -343,7 +334,6 @@ impl Kernels for CpuKernels {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::backend::pack_pixels;
 
     fn image(width: u32, height: u32, seed: u32) -> GrayImage {
         let pixels: Vec<u8> = (0..width * height)
@@ -352,8 +342,8 @@ mod tests {
         GrayImage::new(width, height, pixels).unwrap()
     }
 
-    /// Frames added after their room was reserved land in it without the pool being regrown, packed as
-    /// `pack_pixels` packs them, each from its own word on (odd sizes padded to whole words).
+    /// Frames added after their room was reserved land in it without the pool being regrown, 4 pixels a
+    /// little-endian word, each from its own word on (odd sizes zero-padded to whole words).
     #[test]
     fn reserved_frames_fill_the_room_in_place_and_pack_as_before() {
         let frames = [image(5, 3, 1), image(60, 50, 2), image(7, 1, 3)];
@@ -366,7 +356,13 @@ mod tests {
         for frame in &frames {
             let slot = kernels.upload_frame(frame).unwrap();
             assert_eq!(slot.word_offset as usize, expected.len());
-            expected.extend(pack_pixels(frame.pixels()));
+            let mut padded = frame.pixels().to_vec();
+            padded.resize(padded.len().div_ceil(4) * 4, 0);
+            expected.extend(
+                padded
+                    .chunks(4)
+                    .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])),
+            );
         }
         assert_eq!(kernels.pool.capacity(), room, "the pool was regrown");
         assert_eq!(kernels.frame_bytes(), words as u64 * 4);

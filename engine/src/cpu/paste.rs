@@ -330,7 +330,7 @@ struct CellCorners {
     /// Each stored corner's slab index.
     index: [usize; 8],
     /// Each corner's slab index less its cell's lower corner's (bit 2 of a corner's number is +x, bit 1
-    /// +y, bit 0 +z), worked out once per row rather than at every cell.
+    /// +y, bit 0 +z), worked out once per row interval rather than at every cell.
     offsets: [isize; 8],
 }
 
