@@ -266,3 +266,47 @@ print(*im.GetSize()); print(im.GetPixel(3, 2, 0), im.GetPixel(1, 0, 2))
         assert_eq!(lines[1], format!("{} {}", 11 * 20, 20 + 2), "{name}");
     }
 }
+
+/// A sequence larger than one compression batch (the writer compresses the frames a batch of chunks at
+/// a time on the thread pool and joins them into one zlib stream): SimpleITK reads every pixel back;
+/// the sum of the pixels weighted by their index must match (one wrong or shifted byte changes it).
+#[test]
+fn simpleitk_reads_every_pixel_of_a_sequence_of_many_compression_batches() {
+    let (width, height, frames) = (820u32, 616u32, 40u32);
+    let mut seq = Sequence::new([width, height]);
+    let mut expected = 0u64;
+    let mut index = 0u64;
+    for k in 0..frames {
+        // A dark border and speckle, as ultrasound frames have, so the chunks compress unevenly.
+        let pixels: Vec<u8> = (0..width * height)
+            .map(|i| {
+                let (x, y) = (i % width, i / width);
+                if x < 100 || y < 50 {
+                    0
+                } else {
+                    ((u64::from(i + k * 7919) * 2_654_435_761) >> 13) as u8
+                }
+            })
+            .collect();
+        for &p in &pixels {
+            expected += (index % 1000) * u64::from(p);
+            index += 1;
+        }
+        seq.frames.push(SequenceFrame::new(
+            Some(GrayImage::new(width, height, pixels).unwrap()),
+            Some(f64::from(k)),
+        ));
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("long.igs.mha");
+    write_sequence(&path, &seq, true).unwrap();
+    let out = python(&format!(
+        r"
+import numpy as np, SimpleITK as sitk
+a = sitk.GetArrayFromImage(sitk.ReadImage(r'{}')).ravel().astype(np.uint64)
+print(a.size, int(((np.arange(a.size, dtype=np.uint64) % 1000) * a).sum()))
+",
+        path.display()
+    ));
+    assert_eq!(out.trim(), format!("{index} {expected}"));
+}

@@ -6,8 +6,12 @@
 //! Each chunk starts without the previous one's history, which at a MiB a chunk costs nothing
 //! measurable (the tests bound it at 0.5 %; the TRUS 0.2 mm volume came out 0.6 % smaller). Writing a
 //! 0.2 mm volume of PLUS's spine phantom (25 MB) took 1.35-1.47x less time on 2 cores.
+//!
+//! [`zlib`] and [`gzip`] take a buffer whole (a volume); [`ZlibWriter`] takes its data as it comes (a
+//! recorded sequence, frame after frame, too long to hold twice), holding at most a batch of chunks,
+//! and cuts it into the same chunks, so that both give the same bytes for the same data.
 
-use std::io;
+use std::io::{self, Write};
 
 use flate2::{Compress, Compression, Crc, FlushCompress, Status};
 use rayon::prelude::*;
@@ -18,13 +22,18 @@ const CHUNK: usize = 1 << 20;
 
 /// The zlib stream (RFC 1950) of `data` at `level`.
 pub fn zlib(data: &[u8], level: Compression) -> io::Result<Vec<u8>> {
-    let pieces = compressed_pieces(data, level, adler2::adler32_slice)?;
+    let pieces = compressed_pieces(data, level, true, adler2::adler32_slice)?;
     let adler = pieces
         .iter()
         .zip(data.chunks(CHUNK))
-        .map(|((_, sum), chunk)| (*sum, chunk.len()))
-        .reduce(|(a, _), (b, len)| (adler32_combine(a, b, len), len))
-        .map_or(1, |(sum, _)| sum);
+        .fold(1, |sum, ((_, chunk_sum), chunk)| {
+            adler32_combine(sum, *chunk_sum, chunk.len())
+        });
+    Ok(wrap(&zlib_header(level), pieces, &adler.to_be_bytes()))
+}
+
+/// The two bytes that open a zlib stream compressed at `level`.
+fn zlib_header(level: Compression) -> [u8; 2] {
     // CMF 0x78: deflate with a 32 KiB window; FLG: no dictionary, the level's hint, and the check bits
     // that make CMF * 256 + FLG a multiple of 31.
     let hint: u8 = match level.level() {
@@ -34,16 +43,102 @@ pub fn zlib(data: &[u8], level: Compression) -> io::Result<Vec<u8>> {
         _ => 3,
     };
     let flg = hint << 6;
-    let header = [
+    [
         0x78,
         flg + (31 - ((0x78u16 * 256 + u16::from(flg)) % 31) as u8) % 31,
-    ];
-    Ok(wrap(&header, pieces, &adler.to_be_bytes()))
+    ]
+}
+
+/// Chunks held before they are compressed together: enough for every thread of a large machine,
+/// little memory (8 MiB).
+const BATCH_CHUNKS: usize = 8;
+
+/// A zlib stream (RFC 1950) written as its data comes, compressed on the rayon pool a batch of chunks
+/// at a time: the bytes of [`zlib`] for the same data and level. [`ZlibWriter::finish`] ends the
+/// stream; a writer dropped without it leaves the stream unfinished.
+pub struct ZlibWriter<W: Write> {
+    inner: W,
+    level: Compression,
+    /// Data not compressed yet: at most a batch.
+    pending: Vec<u8>,
+    /// The Adler-32 of the data compressed so far.
+    adler: u32,
+    /// Bytes written to `inner`.
+    written: u64,
+}
+
+impl<W: Write> ZlibWriter<W> {
+    /// A stream at `level` into `inner`.
+    pub fn new(inner: W, level: Compression) -> Self {
+        Self {
+            inner,
+            level,
+            pending: Vec::with_capacity(BATCH_CHUNKS * CHUNK),
+            adler: 1,
+            written: 0,
+        }
+    }
+
+    /// Compresses the pending data, the stream's end when `last`, and writes it (after the header,
+    /// for the first batch).
+    fn compress_pending(&mut self, last: bool) -> io::Result<()> {
+        let pieces = compressed_pieces(&self.pending, self.level, last, adler2::adler32_slice)?;
+        if self.written == 0 {
+            self.put(&zlib_header(self.level))?;
+        }
+        // Empty data's one final piece has no chunk: its Adler-32 is that of nothing, 1.
+        let lengths = self.pending.chunks(CHUNK).map(<[u8]>::len).chain([0]);
+        for ((piece, sum), len) in pieces.iter().zip(lengths) {
+            self.adler = adler32_combine(self.adler, *sum, len);
+            self.inner.write_all(piece)?;
+            self.written += piece.len() as u64;
+        }
+        self.pending.clear();
+        Ok(())
+    }
+
+    fn put(&mut self, bytes: &[u8]) -> io::Result<()> {
+        self.inner.write_all(bytes)?;
+        self.written += bytes.len() as u64;
+        Ok(())
+    }
+
+    /// Ends the stream (the last data and the checksum) and returns the inner writer with the bytes
+    /// written to it.
+    pub fn finish(mut self) -> io::Result<(W, u64)> {
+        self.compress_pending(true)?;
+        let trailer = self.adler.to_be_bytes();
+        self.put(&trailer)?;
+        self.inner.flush()?;
+        Ok((self.inner, self.written))
+    }
+}
+
+impl<W: Write> Write for ZlibWriter<W> {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        if buf.is_empty() {
+            return Ok(0);
+        }
+        // A full batch is compressed only once more data comes, so that the stream's last chunk (at
+        // `finish`) is never empty: the chunks and their ends are those of `zlib`.
+        if self.pending.len() == BATCH_CHUNKS * CHUNK {
+            self.compress_pending(false)?;
+        }
+        let n = buf.len().min(BATCH_CHUNKS * CHUNK - self.pending.len());
+        self.pending.extend_from_slice(&buf[..n]);
+        Ok(n)
+    }
+
+    /// Passes the flush on without compressing the pending data: a sync point in the stream would
+    /// change its bytes.
+    fn flush(&mut self) -> io::Result<()> {
+        self.inner.flush()
+    }
 }
 
 /// The gzip member (RFC 1952) of `data` at `level`, without a file name or time stamp.
 pub fn gzip(data: &[u8], level: Compression) -> io::Result<Vec<u8>> {
-    let pieces = compressed_pieces(data, level, |chunk| {
+    let pieces = compressed_pieces(data, level, true, |chunk| {
         let mut crc = Crc::new();
         crc.update(chunk);
         crc
@@ -62,19 +157,30 @@ pub fn gzip(data: &[u8], level: Compression) -> io::Result<Vec<u8>> {
     Ok(wrap(&header, pieces, &trailer))
 }
 
-/// Each chunk's raw deflate and `check` of it, in order (one empty, final piece for empty data).
+/// Each chunk's raw deflate and `check` of it, in order; the last chunk ends the stream when
+/// `ends_stream` (one empty, final piece for empty data then), every other one is sync-flushed.
 fn compressed_pieces<T: Send>(
     data: &[u8],
     level: Compression,
+    ends_stream: bool,
     check: impl Fn(&[u8]) -> T + Sync,
 ) -> io::Result<Vec<(Vec<u8>, T)>> {
     if data.is_empty() {
-        return Ok(vec![(deflate_piece(data, level, true)?, check(data))]);
+        return Ok(if ends_stream {
+            vec![(deflate_piece(data, level, true)?, check(data))]
+        } else {
+            Vec::new()
+        });
     }
     let last = data.len().div_ceil(CHUNK) - 1;
     data.par_chunks(CHUNK)
         .enumerate()
-        .map(|(i, chunk)| Ok((deflate_piece(chunk, level, i == last)?, check(chunk))))
+        .map(|(i, chunk)| {
+            Ok((
+                deflate_piece(chunk, level, ends_stream && i == last)?,
+                check(chunk),
+            ))
+        })
         .collect()
 }
 
@@ -172,15 +278,43 @@ mod tests {
                 .read_to_end(&mut back)
                 .unwrap();
             assert_eq!((back.len(), back == data), (len, true), "gzip, {len} bytes");
-            if len > CHUNK {
+            // Volumes are written at the fast level, sequences at the default one.
+            for level in [level, Compression::default()] {
+                if len <= CHUNK {
+                    continue;
+                }
                 let mut sequential = flate2::write::ZlibEncoder::new(Vec::new(), level);
-                std::io::Write::write_all(&mut sequential, &data).unwrap();
+                sequential.write_all(&data).unwrap();
                 let sequential = sequential.finish().unwrap().len() as f64;
                 let parallel = zlib(&data, level).unwrap().len() as f64;
                 assert!(
                     parallel < sequential * 1.005,
-                    "{parallel} bytes against {sequential}"
+                    "level {}: {parallel} bytes against {sequential}",
+                    level.level()
                 );
+            }
+        }
+    }
+
+    /// Written in pieces of any size (a frame of 820 x 616, one byte, a whole batch), the streamed zlib
+    /// is byte for byte the whole buffer's, at lengths around a chunk and a batch, and reports its size.
+    #[test]
+    fn streamed_zlib_is_the_whole_buffers() {
+        let batch = BATCH_CHUNKS * CHUNK;
+        for len in [0, 1, CHUNK, batch - 1, batch, batch + 1, 2 * batch + CHUNK + 7] {
+            let data = volume_like(len);
+            let whole = zlib(&data, Compression::default()).unwrap();
+            for piece in [505_120, 1, batch] {
+                if piece == 1 && len > 2 * CHUNK {
+                    continue;
+                }
+                let mut writer = ZlibWriter::new(Vec::new(), Compression::default());
+                for part in data.chunks(piece) {
+                    writer.write_all(part).unwrap();
+                }
+                let (streamed, written) = writer.finish().unwrap();
+                assert_eq!(written, streamed.len() as u64);
+                assert!(streamed == whole, "{len} bytes in pieces of {piece}");
             }
         }
     }

@@ -9,9 +9,9 @@ use std::io::{BufWriter, Seek, SeekFrom, Write};
 use std::path::Path;
 
 use flate2::Compression;
-use flate2::write::ZlibEncoder;
 
 use super::{Sequence, SequenceFrame, ends_with_ignore_case};
+use crate::io::deflate::ZlibWriter;
 use crate::io::error::{IoError, os_error};
 use crate::io::metaio;
 use crate::io::orientation::{UsImageOrientation, UsImageType};
@@ -310,37 +310,17 @@ impl PixelWriter<'_> {
         }
         let blank = vec![0u8; frame_len];
         if compress {
-            let mut counter = CountingWriter { inner: out, count: 0 };
-            {
-                let mut enc = ZlibEncoder::new(&mut counter, Compression::default());
-                for f in &self.seq.frames {
-                    enc.write_all(pixels_or(f, &blank))?;
-                }
-                enc.finish()?;
+            let mut enc = ZlibWriter::new(out, Compression::default());
+            for f in &self.seq.frames {
+                enc.write_all(pixels_or(f, &blank))?;
             }
-            Ok(Some(counter.count))
+            let (_, written) = enc.finish()?;
+            Ok(Some(written))
         } else {
             for f in &self.seq.frames {
                 out.write_all(pixels_or(f, &blank))?;
             }
             Ok(None)
         }
-    }
-}
-
-struct CountingWriter<W> {
-    inner: W,
-    count: u64,
-}
-
-impl<W: Write> Write for CountingWriter<W> {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        let n = self.inner.write(buf)?;
-        self.count += n as u64;
-        Ok(n)
-    }
-
-    fn flush(&mut self) -> std::io::Result<()> {
-        self.inner.flush()
     }
 }
