@@ -49,8 +49,8 @@ fn zlib_header(level: Compression) -> [u8; 2] {
     ]
 }
 
-/// Chunks held before they are compressed together: enough for every thread of a large machine,
-/// little memory (8 MiB).
+/// Chunks held before they are compressed together: work for the threads of a workstation, little
+/// memory (8 MiB).
 const BATCH_CHUNKS: usize = 8;
 
 /// A zlib stream (RFC 1950) written as its data comes, compressed on the rayon pool a batch of chunks
@@ -87,11 +87,10 @@ impl<W: Write> ZlibWriter<W> {
             self.put(&zlib_header(self.level))?;
         }
         // Empty data's one final piece has no chunk: its Adler-32 is that of nothing, 1.
-        let lengths = self.pending.chunks(CHUNK).map(<[u8]>::len).chain([0]);
+        let lengths: Vec<usize> = self.pending.chunks(CHUNK).map(<[u8]>::len).chain([0]).collect();
         for ((piece, sum), len) in pieces.iter().zip(lengths) {
             self.adler = adler32_combine(self.adler, *sum, len);
-            self.inner.write_all(piece)?;
-            self.written += piece.len() as u64;
+            self.put(piece)?;
         }
         self.pending.clear();
         Ok(())
