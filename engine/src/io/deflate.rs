@@ -22,14 +22,21 @@ const CHUNK: usize = 1 << 20;
 
 /// The zlib stream (RFC 1950) of `data` at `level`.
 pub fn zlib(data: &[u8], level: Compression) -> io::Result<Vec<u8>> {
-    let pieces = compressed_pieces(data, level, true, adler2::adler32_slice)?;
-    let adler = pieces
-        .iter()
-        .zip(data.chunks(CHUNK))
-        .fold(1, |sum, ((_, chunk_sum), chunk)| {
-            adler32_combine(sum, *chunk_sum, chunk.len())
-        });
+    let pieces = compressed_pieces(data, level, true, adler_and_len)?;
+    let adler = adler_after(1, &pieces);
     Ok(wrap(&zlib_header(level), pieces, &adler.to_be_bytes()))
+}
+
+/// A chunk's Adler-32 and length: what [`adler32_combine`] needs of it.
+fn adler_and_len(chunk: &[u8]) -> (u32, usize) {
+    (adler2::adler32_slice(chunk), chunk.len())
+}
+
+/// The Adler-32 of data whose Adler-32 is `start`, followed by the chunks of `pieces`.
+fn adler_after(start: u32, pieces: &[(Vec<u8>, (u32, usize))]) -> u32 {
+    pieces
+        .iter()
+        .fold(start, |sum, (_, (adler, len))| adler32_combine(sum, *adler, *len))
 }
 
 /// The two bytes that open a zlib stream compressed at `level`.
@@ -82,14 +89,12 @@ impl<W: Write> ZlibWriter<W> {
     /// Compresses the pending data, the stream's end when `last`, and writes it (after the header,
     /// for the first batch).
     fn compress_pending(&mut self, last: bool) -> io::Result<()> {
-        let pieces = compressed_pieces(&self.pending, self.level, last, adler2::adler32_slice)?;
+        let pieces = compressed_pieces(&self.pending, self.level, last, adler_and_len)?;
         if self.written == 0 {
             self.put(&zlib_header(self.level))?;
         }
-        // Empty data's one final piece has no chunk: its Adler-32 is that of nothing, 1.
-        let lengths: Vec<usize> = self.pending.chunks(CHUNK).map(<[u8]>::len).chain([0]).collect();
-        for ((piece, sum), len) in pieces.iter().zip(lengths) {
-            self.adler = adler32_combine(self.adler, *sum, len);
+        self.adler = adler_after(self.adler, &pieces);
+        for (piece, _) in &pieces {
             self.put(piece)?;
         }
         self.pending.clear();
