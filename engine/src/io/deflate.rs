@@ -13,7 +13,10 @@
 
 use std::io::{self, Write};
 
-use flate2::{Compress, Compression, Crc, FlushCompress, Status};
+use flate2::{Compression, Crc};
+use miniz_oxide::deflate::core::CompressorOxide;
+use miniz_oxide::deflate::stream::deflate;
+use miniz_oxide::{DataFormat, MZError, MZFlush, MZStatus};
 use rayon::prelude::*;
 
 /// Bytes compressed as one piece: large enough that the lost history and the 5-byte flush markers cost
@@ -189,30 +192,37 @@ fn compressed_pieces<T: Send>(
 }
 
 /// `chunk` as raw deflate, ended by a sync flush (the stream goes on) or, for the `last`, by the final
-/// block.
+/// block. `miniz_oxide` compresses, called directly: flate2 decompresses on `zlib-rs` (faster there),
+/// whose fast levels make files about a fifth larger than `miniz_oxide`'s at the same speed.
 fn deflate_piece(chunk: &[u8], level: Compression, last: bool) -> io::Result<Vec<u8>> {
-    let mut compress = Compress::new(level, false);
-    let flush = if last {
-        FlushCompress::Finish
-    } else {
-        FlushCompress::Sync
-    };
-    let mut out = Vec::with_capacity(chunk.len() / 2 + 64);
+    let mut compressor = CompressorOxide::default();
+    compressor.set_format_and_level(DataFormat::Raw, level.level().min(10) as u8);
+    let flush = if last { MZFlush::Finish } else { MZFlush::Sync };
+    let mut out = vec![0u8; chunk.len() / 2 + 64];
+    let (mut consumed, mut written) = (0, 0);
     loop {
-        let consumed = compress.total_in() as usize;
-        let status = compress.compress_vec(&chunk[consumed..], &mut out, flush)?;
-        let all_in = compress.total_in() as usize == chunk.len();
+        let result = deflate(&mut compressor, &chunk[consumed..], &mut out[written..], flush);
+        consumed += result.bytes_consumed;
+        written += result.bytes_written;
+        // `Buf`: the call could make no progress (a flush already complete), not a failure.
+        let status = match result.status {
+            Ok(status) => Some(status),
+            Err(MZError::Buf) => None,
+            Err(e) => return Err(io::Error::other(format!("deflate failed: {e:?}"))),
+        };
         // A flush is complete once a call leaves output room unused; the final block once the stream
         // has ended.
         let done = if last {
-            status == Status::StreamEnd
+            status == Some(MZStatus::StreamEnd)
         } else {
-            all_in && out.len() < out.capacity()
+            consumed == chunk.len() && written < out.len()
         };
         if done {
+            out.truncate(written);
             return Ok(out);
         }
-        out.reserve(out.capacity().max(4096));
+        let grown = out.len() + out.len().max(4096);
+        out.resize(grown, 0);
     }
 }
 
@@ -266,7 +276,7 @@ mod tests {
 
     /// Every length around the chunk size (none, one byte, a chunk less one, one, one more, several and
     /// a part) comes back byte for byte through flate2's sequential readers, which check the checksum,
-    /// and costs less than 0.5 % more than one sequential stream.
+    /// and costs less than 0.5 % more than one sequential stream of the same compressor.
     #[test]
     fn parallel_streams_read_back_as_one_and_stay_as_small() {
         for len in [0, 1, CHUNK - 1, CHUNK, CHUNK + 1, 3 * CHUNK + 12_345] {
@@ -287,9 +297,8 @@ mod tests {
                 if len <= CHUNK {
                     continue;
                 }
-                let mut sequential = flate2::write::ZlibEncoder::new(Vec::new(), level);
-                sequential.write_all(&data).unwrap();
-                let sequential = sequential.finish().unwrap().len() as f64;
+                let sequential =
+                    miniz_oxide::deflate::compress_to_vec_zlib(&data, level.level() as u8).len() as f64;
                 let parallel = zlib(&data, level).unwrap().len() as f64;
                 assert!(
                     parallel < sequential * 1.005,
