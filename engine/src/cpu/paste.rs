@@ -262,9 +262,34 @@ fn owned_runs(voxels: &[u32]) -> impl Iterator<Item = (usize, std::ops::Range<us
     })
 }
 
+/// The fewest voxel states (16 MiB) of a slab whose row intervals' states are loaded ahead
+/// ([`touch_ahead`]): smaller slabs mostly stay in the last-level cache, where the extra pass costs
+/// more than it saves (PLUS's NN MEAN insertion at 0.5 mm, 6.5 MB of states: 0.9-0.96x with it; at
+/// 0.2 mm, 101 MB: 1.2x).
+const TOUCH_AHEAD_STATES: usize = 4 << 20;
+
+/// Loads the states of a row interval's voxels, each independent of the others, before the runs are
+/// applied, where the states outgrow the cache: a row crosses the volume obliquely, so its voxels lie
+/// in lines no cache holds and no hardware prefetcher follows, and the runs' own loads, each behind
+/// the previous run's branches, would wait for memory one or two at a time.
+#[inline]
+fn touch_ahead(voxels: &[u32], state: &[AtomicU32]) {
+    if state.len() < TOUCH_AHEAD_STATES {
+        return;
+    }
+    let mut folded = 0u32;
+    for &index in voxels {
+        if let Some(s) = state.get(index as usize) {
+            folded ^= s.load(Ordering::Relaxed);
+        }
+    }
+    std::hint::black_box(folded);
+}
+
 /// Applies consecutive pixels to their nearest voxels: a row crosses a voxel in one run, several pixels
 /// long where pixels are finer than voxels, so a voxel's state is loaded and stored once per run.
 fn paste_nearest_runs(p: &SplatParams, values: &[u8], voxels: &[u32], state: &[AtomicU32]) {
+    touch_ahead(voxels, state);
     let reject_below = p.mode[2];
     let mean = p.mode[1] == COMPOUNDING_MEAN;
     for (index, pixels) in owned_runs(voxels) {
@@ -751,6 +776,64 @@ mod tests {
             columns(row_intervals::<OrderFreeSums<'_>>(second_only)),
             vec![3, 4, 5]
         );
+    }
+
+    /// In a volume whose states are loaded ahead of the runs (more than [`TOUCH_AHEAD_STATES`]), the
+    /// nearest paste still gives PLUS's sequential loop's states, for each compounding rule, with
+    /// frames whose rows cross the volume obliquely.
+    #[test]
+    fn states_loaded_ahead_leave_the_paste_plus_exact() {
+        use crate::compound::mask::row_table;
+        use crate::compound::params::splat_frame;
+        use crate::compound::{CompoundConfig, Compounding, Method};
+        use crate::cpu::compound_splat::compound_sequential;
+        use nalgebra::{Matrix4, Rotation3, Translation3, Vector3};
+
+        let dims = [256u32, 128, 128];
+        let n = dims.iter().map(|&d| d as usize).product::<usize>();
+        assert!(
+            n >= TOUCH_AHEAD_STATES,
+            "the volume must be one whose states are loaded ahead"
+        );
+        let (w, h) = (200u32, 150u32);
+        let pixels: Vec<u8> = (0..w * h)
+            .map(|k| ((k * 37 + k / 200 * 11) % 251) as u8)
+            .collect();
+        let pool = crate::backend::pack_pixels(&pixels);
+        let bytes: &[u8] = bytemuck::cast_slice(&pool);
+        let poses = [(0.3, 0.2, 0.1), (-0.4, 0.7, 0.2), (1.1, -0.3, 0.5)].map(|(a, b, c)| {
+            Translation3::new(60.0, 20.0, 30.0).to_homogeneous()
+                * Rotation3::from_euler_angles(a, b, c).to_homogeneous()
+                * Matrix4::new_nonuniform_scaling(&Vector3::new(0.4, 0.4, 1.0))
+        });
+        for compounding in [Compounding::Mean, Compounding::Maximum, Compounding::Latest] {
+            let config = CompoundConfig {
+                method: Method::Nearest,
+                compounding,
+                ..CompoundConfig::default()
+            };
+            let rows = row_table(&config.mask, config.optimization, w, h);
+            let mut sequential = vec![0u32; n];
+            let parallel: Vec<AtomicU32> = (0..n).map(|_| AtomicU32::new(0)).collect();
+            let mut scratch = PasteScratch::default();
+            for pose in &poses {
+                let Ok(frame) = splat_frame(pose, dims, [w, h, 0, 0], &config) else {
+                    panic!("{compounding:?}: a test frame misses the volume");
+                };
+                let mut p = frame.params;
+                p.slab = [0, dims[2], 0, 0];
+                compound_sequential(&p, &pool, &rows, &mut sequential);
+                paste_frame(&p, bytes, &rows, &parallel, &mut scratch);
+            }
+            let touched = sequential.iter().filter(|s| **s != 0).count();
+            assert!(touched > 10_000, "{compounding:?}: {touched} voxels touched");
+            let differing = sequential
+                .iter()
+                .zip(&parallel)
+                .filter(|(a, b)| **a != b.load(Ordering::Relaxed))
+                .count();
+            assert_eq!(differing, 0, "{compounding:?}: voxels differing from PLUS's loop");
+        }
     }
 
     /// Every (running mean, count, value) a nearest-neighbour MEAN voxel can hold gives PLUS's quotient.
