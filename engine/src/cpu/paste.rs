@@ -43,10 +43,45 @@ const PARTS_PER_THREAD: usize = 8;
 /// The thinnest part, in voxel layers: thinner parts would recompute too many trilinear border pixels.
 const MIN_PART_LAYERS: i32 = 4;
 
-/// Reusable per-part room for one row's nearest voxels (kept between frames to avoid reallocating).
+/// Reusable per-part room for one row's nearest voxels (kept between frames to avoid reallocating), and
+/// the last frame pasted, for [`PasteScratch::loads_ahead`].
 #[derive(Debug, Default)]
 pub struct PasteScratch {
     voxels: Vec<Vec<u32>>,
+    /// The last frame's image corners in the volume, and whether its states were loaded ahead.
+    last_frame: Option<([i32; 12], bool)>,
+}
+
+impl PasteScratch {
+    /// Whether frame `p`'s nearest paste into a slab of `states` voxels loads each row interval's
+    /// states ahead ([`touch_ahead`]): in a slab too large for the cache, for a frame that moved more
+    /// than [`NEAR_LAST_FRAME`] voxels from the last one. A frame near the last one (a sweep at the
+    /// probe's frame rate) finds most of its voxels still cached, where the extra pass only costs.
+    fn loads_ahead(&mut self, p: &SplatParams, states: usize) -> bool {
+        if states < TOUCH_AHEAD_STATES {
+            return false;
+        }
+        let (w, h) = (p.image[0] as i32 - 1, p.image[1] as i32 - 1);
+        let mut corners = [0i32; 12];
+        for (k, (x, y)) in [(0, 0), (w, 0), (0, h), (w, h)].into_iter().enumerate() {
+            for a in 0..3 {
+                corners[3 * k + a] = p.volume_from_image_t[a]
+                    .wrapping_add(y.wrapping_mul(p.volume_from_image_y[a]))
+                    .wrapping_add(x.wrapping_mul(p.volume_from_image_x[a]));
+            }
+        }
+        let ahead = match self.last_frame {
+            // The same frame again, in another slab.
+            Some((last, ahead)) if last == corners => ahead,
+            Some((last, _)) => last
+                .iter()
+                .zip(&corners)
+                .any(|(a, b)| (i64::from(*a) - i64::from(*b)).abs() > i64::from(NEAR_LAST_FRAME * FIXED_ONE)),
+            None => true,
+        };
+        self.last_frame = Some((corners, ahead));
+        ahead
+    }
 }
 
 /// The voxels one part owns: a box in volume coordinates, `lo` inclusive, `hi` exclusive, inside the
@@ -262,21 +297,23 @@ fn owned_runs(voxels: &[u32]) -> impl Iterator<Item = (usize, std::ops::Range<us
     })
 }
 
-/// The fewest voxel states (16 MiB) of a slab whose row intervals' states are loaded ahead
-/// ([`touch_ahead`]): smaller slabs mostly stay in the last-level cache, where the extra pass costs
+/// The fewest voxel states (16 MiB) of a slab whose row intervals' states may be loaded ahead
+/// ([`PasteScratch::loads_ahead`]): smaller slabs mostly stay in the last-level cache, where the extra pass costs
 /// more than it saves (PLUS's NN MEAN insertion at 0.5 mm, 6.5 MB of states: 0.9-0.96x with it; at
 /// 0.2 mm, 101 MB: 1.2x).
 const TOUCH_AHEAD_STATES: usize = 4 << 20;
 
+/// How far (in voxels, at any image corner) a frame may lie from the last one for its voxels to be
+/// taken as cached: PLUS's 21 spine phantom frames lie millimetres apart, a sweep at 50 frames/s a
+/// fraction of a voxel.
+const NEAR_LAST_FRAME: i32 = 2;
+
 /// Loads the states of a row interval's voxels, each independent of the others, before the runs are
-/// applied, where the states outgrow the cache: a row crosses the volume obliquely, so its voxels lie
-/// in lines no cache holds and no hardware prefetcher follows, and the runs' own loads, each behind
-/// the previous run's branches, would wait for memory one or two at a time.
+/// applied, where the states are not in the cache ([`PasteScratch::loads_ahead`]): a row crosses the
+/// volume obliquely, so its voxels lie in lines no hardware prefetcher follows, and the runs' own loads,
+/// each behind the previous run's branches, would wait for memory one or two at a time.
 #[inline]
 fn touch_ahead(voxels: &[u32], state: &[AtomicU32]) {
-    if state.len() < TOUCH_AHEAD_STATES {
-        return;
-    }
     let mut folded = 0u32;
     for &index in voxels {
         if let Some(s) = state.get(index as usize) {
@@ -288,8 +325,16 @@ fn touch_ahead(voxels: &[u32], state: &[AtomicU32]) {
 
 /// Applies consecutive pixels to their nearest voxels: a row crosses a voxel in one run, several pixels
 /// long where pixels are finer than voxels, so a voxel's state is loaded and stored once per run.
-fn paste_nearest_runs(p: &SplatParams, values: &[u8], voxels: &[u32], state: &[AtomicU32]) {
-    touch_ahead(voxels, state);
+fn paste_nearest_runs(
+    p: &SplatParams,
+    values: &[u8],
+    voxels: &[u32],
+    state: &[AtomicU32],
+    loads_ahead: bool,
+) {
+    if loads_ahead {
+        touch_ahead(voxels, state);
+    }
     let reject_below = p.mode[2];
     let mean = p.mode[1] == COMPOUNDING_MEAN;
     for (index, pixels) in owned_runs(voxels) {
@@ -522,17 +567,21 @@ fn paste_linear_runs(
 }
 
 /// PLUS's running state: `(value << 16) | accumulation` per voxel, updated in paste order.
-struct PlusState<'a>(&'a [AtomicU32]);
+struct PlusState<'a> {
+    state: &'a [AtomicU32],
+    /// See [`PasteScratch::loads_ahead`].
+    loads_ahead: bool,
+}
 
 impl Sink for PlusState<'_> {
     const UNION_OF_SEGMENTS: bool = false;
 
     fn nearest(&self, p: &SplatParams, values: &[u8], voxels: &[u32]) {
-        paste_nearest_runs(p, values, voxels, self.0);
+        paste_nearest_runs(p, values, voxels, self.state, self.loads_ahead);
     }
 
     fn linear_pixels(&self, p: &SplatParams, values: &[u8], start: [i32; 3], step: [i32; 3], part: &Part) {
-        paste_linear_runs(p, self.0, values, start, step, part);
+        paste_linear_runs(p, self.state, values, start, step, part);
     }
 }
 
@@ -700,7 +749,8 @@ pub fn paste_frame(
     state: &[AtomicU32],
     scratch: &mut PasteScratch,
 ) {
-    paste_into(p, pixels, rows, &PlusState(state), scratch);
+    let loads_ahead = scratch.loads_ahead(p, state.len());
+    paste_into(p, pixels, rows, &PlusState { state, loads_ahead }, scratch);
 }
 
 /// Adds one frame to one slab's order-free sums (or takes it out, with the parameters' subtract flag),
@@ -824,6 +874,7 @@ mod tests {
                 p.slab = [0, dims[2], 0, 0];
                 compound_sequential(&p, &pool, &rows, &mut sequential);
                 paste_frame(&p, bytes, &rows, &parallel, &mut scratch);
+                assert_eq!(scratch.last_frame.map(|(_, ahead)| ahead), Some(true));
             }
             let touched = sequential.iter().filter(|s| **s != 0).count();
             assert!(touched > 10_000, "{compounding:?}: {touched} voxels touched");
@@ -834,6 +885,42 @@ mod tests {
                 .count();
             assert_eq!(differing, 0, "{compounding:?}: voxels differing from PLUS's loop");
         }
+    }
+
+    /// States are loaded ahead for the first frame and for one that moved more than
+    /// [`NEAR_LAST_FRAME`] voxels, not for one that moved less, nor in a slab small enough for the
+    /// cache; the same frame in another slab keeps its frame's choice.
+    #[test]
+    fn states_are_loaded_ahead_for_frames_far_from_the_last() {
+        let frame = |shift_voxels: f64| {
+            let mut p = SplatParams {
+                image: [100, 80, 0, 0],
+                ..SplatParams::default()
+            };
+            let shift = (shift_voxels * f64::from(FIXED_ONE)) as i32;
+            p.volume_from_image_t = [40 * FIXED_ONE + shift, 30 * FIXED_ONE, 20 * FIXED_ONE, 0];
+            p.volume_from_image_x = [FIXED_ONE / 4, 0, FIXED_ONE / 8, 0];
+            p.volume_from_image_y = [0, FIXED_ONE / 4, 0, 0];
+            p
+        };
+        let large = TOUCH_AHEAD_STATES;
+        let mut scratch = PasteScratch::default();
+        assert!(scratch.loads_ahead(&frame(0.0), large), "the first frame");
+        assert!(
+            scratch.loads_ahead(&frame(0.0), large),
+            "the same frame, another slab"
+        );
+        assert!(!scratch.loads_ahead(&frame(0.5), large), "half a voxel on");
+        assert!(
+            !scratch.loads_ahead(&frame(0.5), large),
+            "the same frame, another slab"
+        );
+        assert!(!scratch.loads_ahead(&frame(2.0), large), "1.5 voxels on");
+        assert!(scratch.loads_ahead(&frame(5.0), large), "3 voxels on");
+        assert!(
+            !scratch.loads_ahead(&frame(50.0), large - 1),
+            "a slab small enough for the cache"
+        );
     }
 
     /// Every (running mean, count, value) a nearest-neighbour MEAN voxel can hold gives PLUS's quotient.
