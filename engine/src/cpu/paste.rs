@@ -22,6 +22,10 @@
 //! any cut, without intermediate records: the work is O(contributions) plus two divisions per row and
 //! part. The GPU's sorted paste gets the same order by sorting.
 //!
+//! In a volume too large for the cache, a frame far from the last one has each row interval's nearest
+//! voxel states loaded in one pass before its runs are applied ([`PasteScratch`]): the loads overlap
+//! instead of each waiting behind the previous run.
+//!
 //! The order-free sums ([`sum_frame`]) take the same walk: with one owner per voxel they need no atomic
 //! additions, and a nearest run, or a cell's run of trilinear pixels, adds its sums once.
 
@@ -44,7 +48,7 @@ const PARTS_PER_THREAD: usize = 8;
 const MIN_PART_LAYERS: i32 = 4;
 
 /// Reusable per-part room for one row's nearest voxels (kept between frames to avoid reallocating), and
-/// the last frame pasted, for [`PasteScratch::loads_ahead`].
+/// where the last frame lay, which decides whether the next one's states are loaded ahead.
 #[derive(Debug, Default)]
 pub struct PasteScratch {
     voxels: Vec<Vec<u32>>,
@@ -298,9 +302,9 @@ fn owned_runs(voxels: &[u32]) -> impl Iterator<Item = (usize, std::ops::Range<us
 }
 
 /// The fewest voxel states (16 MiB) of a slab whose row intervals' states may be loaded ahead
-/// ([`PasteScratch::loads_ahead`]): smaller slabs mostly stay in the last-level cache, where the extra pass costs
-/// more than it saves (PLUS's NN MEAN insertion at 0.5 mm, 6.5 MB of states: 0.9-0.96x with it; at
-/// 0.2 mm, 101 MB: 1.2x).
+/// ([`PasteScratch::loads_ahead`]): smaller slabs mostly stay in the last-level cache, where the extra
+/// pass costs more than it saves (PLUS's NN MEAN insertion at 0.5 mm, 6.5 MB of states: 0.9-0.96x with
+/// it; at 0.2 mm, 101 MB: 1.2x).
 const TOUCH_AHEAD_STATES: usize = 4 << 20;
 
 /// How far (in voxels, at any image corner) a frame may lie from the last one for its voxels to be
