@@ -36,7 +36,7 @@ use rayon::prelude::*;
 use super::compound_sum::FULL_WEIGHT;
 use super::splat_common::{
     COMPOUNDING_MAX, COMPOUNDING_MEAN, INTERPOLATION_LINEAR, MIN_COMPOUND_WEIGHT, apply_linear,
-    apply_nearest, column_range, corner_weights, row_segments,
+    apply_nearest, column_range, corner_weights, pixel_position, row_segments,
 };
 use crate::compound::mask::RowSegments;
 use crate::layout::{FIXED_ONE, SUBTRACT_FLAG, SplatParams, pack_state, state_acc, state_value};
@@ -53,7 +53,7 @@ const MIN_PART_LAYERS: i32 = 4;
 pub struct PasteScratch {
     voxels: Vec<Vec<u32>>,
     /// The last frame's image corners in the volume, and whether its states were loaded ahead.
-    last_frame: Option<([i32; 12], bool)>,
+    last_frame: Option<([[i32; 3]; 4], bool)>,
 }
 
 impl PasteScratch {
@@ -65,24 +65,16 @@ impl PasteScratch {
         if states < TOUCH_AHEAD_STATES {
             return false;
         }
-        let (w, h) = (p.image[0] as i32 - 1, p.image[1] as i32 - 1);
-        let mut corners = [0i32; 12];
-        for (k, (x, y)) in [(0, 0), (w, 0), (0, h), (w, h)].into_iter().enumerate() {
-            for a in 0..3 {
-                corners[3 * k + a] = p.volume_from_image_t[a]
-                    .wrapping_add(y.wrapping_mul(p.volume_from_image_y[a]))
-                    .wrapping_add(x.wrapping_mul(p.volume_from_image_x[a]));
-            }
-        }
-        let ahead = match self.last_frame {
-            // The same frame again, in another slab.
-            Some((last, ahead)) if last == corners => ahead,
-            Some((last, _)) => last
-                .iter()
-                .zip(&corners)
-                .any(|(a, b)| (i64::from(*a) - i64::from(*b)).abs() > i64::from(NEAR_LAST_FRAME * FIXED_ONE)),
-            None => true,
-        };
+        let corners = image_corners(p);
+        let ahead =
+            match self.last_frame {
+                // The same frame again, in another slab.
+                Some((last, ahead)) if last == corners => ahead,
+                Some((last, _)) => last.iter().flatten().zip(corners.iter().flatten()).any(|(a, b)| {
+                    (i64::from(*a) - i64::from(*b)).abs() > i64::from(NEAR_LAST_FRAME * FIXED_ONE)
+                }),
+                None => true,
+            };
         self.last_frame = Some((corners, ahead));
         ahead
     }
@@ -97,24 +89,22 @@ struct Part {
     axis: usize,
 }
 
+/// The fixed-point volume positions of the image's four corner pixels.
+fn image_corners(p: &SplatParams) -> [[i32; 3]; 4] {
+    let (w, h) = (p.image[0] as i32 - 1, p.image[1] as i32 - 1);
+    [(0, 0), (w, 0), (0, h), (w, h)].map(|(x, y)| pixel_position(p, x, y))
+}
+
 /// The parts of a frame: its voxel range along the volume axis where it spans most layers (positions
 /// are affine in the pixel, so the image corners bound it), cut into equal parts. `None` when the frame
 /// misses the slab.
 fn parts_of(p: &SplatParams, threads: usize) -> Option<Vec<Part>> {
-    let (w, h) = (p.image[0] as i32, p.image[1] as i32);
     let lo = [0, 0, p.slab[0] as i32];
     let hi = [p.dims[0] as i32, p.dims[1] as i32, p.slab[1] as i32];
-    let corner = |x: i32, y: i32, a: usize| {
-        p.volume_from_image_t[a] + y * p.volume_from_image_y[a] + x * p.volume_from_image_x[a]
-    };
+    let corners = image_corners(p);
     let mut best: Option<(usize, i32, i32)> = None;
     for a in 0..3 {
-        let at = [
-            corner(0, 0, a),
-            corner(w - 1, 0, a),
-            corner(0, h - 1, a),
-            corner(w - 1, h - 1, a),
-        ];
+        let at = corners.map(|c| c[a]);
         // Nearest voxels and trilinear corners both lie within one voxel of floor(position).
         let first = ((at.iter().min()? >> 14) - 1).max(lo[a]);
         let last = ((at.iter().max()? >> 14) + 1).min(hi[a] - 1);
