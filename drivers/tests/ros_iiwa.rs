@@ -58,16 +58,20 @@ fn start_with(master: &RosMaster, standin_args: &[&str], force_sign: f64) -> (St
 }
 
 fn connect_driver(master: &RosMaster, force_sign: f64) -> RosIiwa {
+    try_connect(master, force_sign, 20.0).expect("the driver connects")
+}
+
+fn try_connect(master: &RosMaster, force_sign: f64, timeout_s: f64) -> Result<RosIiwa, DeviceError> {
     let config = RosIiwaConfig {
         master_uri: master.uri.clone(),
         setpoint_rate_hz: SETPOINT_RATE_HZ,
         max_rotation_speed_deg_s: 10.0,
-        connect_timeout_s: 20.0,
+        connect_timeout_s: timeout_s,
         service_timeout_s: 5.0,
         force_sign,
         ..RosIiwaConfig::default()
     };
-    RosIiwa::connect(config, limits(), Arc::new(SystemClock::new())).expect("the driver connects")
+    RosIiwa::connect(config, limits(), Arc::new(SystemClock::new()))
 }
 
 /// Checks every setpoint the robot received against the speed bound the driver documents: consecutive
@@ -347,6 +351,78 @@ fn poses_limits_and_force_mode_reach_the_robot_as_iiwa_stack_expects() {
         "{:?}",
         arm.rejected_messages()
     );
+}
+
+/// The robot application subscribes to the setpoints 1.5 s after its state is up (started after
+/// marus, or slow to connect): `connect` waits for the connection, and none of the first move's
+/// setpoints is lost, so the first one the robot receives is within a step of its pose.
+#[test]
+fn connect_waits_for_the_robot_to_receive_setpoints_and_the_first_is_within_a_step() {
+    let master = RosMaster::start();
+    let gen_dir = master.scratch().join("gen");
+    let args: Vec<String> = [
+        "--gen-dir",
+        &gen_dir.display().to_string(),
+        "--rate-hz",
+        "100",
+        "--subscribe-after-s",
+        "1.5",
+    ]
+    .map(String::from)
+    .to_vec();
+    let mut standin = StandIn::spawn(&master, "iiwa_standin.py", &args);
+    let started = Instant::now();
+    let mut arm = connect_driver(&master, 1.0);
+    let connect_s = started.elapsed().as_secs_f64();
+    // The stand-in subscribes 1.5 s after READY, which `spawn` waited for.
+    assert!(
+        connect_s >= 1.4,
+        "connect returned after {connect_s:.3} s, before the robot subscribed"
+    );
+    let target = at(520.0, 10.0, 290.0);
+    arm.command(&command(target, None, 40.0)).unwrap();
+    wait_until_at(&mut arm, &target, Duration::from_secs(10));
+    let moved = standin.dump();
+    let poses = events(&moved, "pose");
+    assert!(!poses.is_empty(), "no setpoint reached the robot");
+    let fastest_mm_s = assert_commanded_speed_within(&poses, &at(500.0, 0.0, 300.0), 40.0, 10.0);
+    eprintln!(
+        "measured: connect {connect_s:.3} s, {} setpoints received, first {:.4} mm from the start, \
+         fastest {fastest_mm_s:.3} mm/s",
+        poses.len(),
+        (Vector3::from_iterator(floats(&poses[0]["position"]).into_iter().map(|m| m * 1000.0))
+            - Vector3::new(500.0, 0.0, 300.0))
+        .norm()
+    );
+}
+
+/// A robot application that never subscribes to the setpoints: `connect` gives up after its timeout
+/// and names what is missing, instead of streaming setpoints nobody receives.
+#[test]
+fn connect_without_a_setpoint_subscriber_fails_naming_it() {
+    let master = RosMaster::start();
+    let gen_dir = master.scratch().join("gen");
+    let args: Vec<String> = [
+        "--gen-dir",
+        &gen_dir.display().to_string(),
+        "--subscribe-after-s",
+        "600",
+    ]
+    .map(String::from)
+    .to_vec();
+    let _standin = StandIn::spawn(&master, "iiwa_standin.py", &args);
+    let started = Instant::now();
+    let error = match try_connect(&master, 1.0, 2.0) {
+        Ok(_) => panic!("connected although nobody subscribes to the setpoints"),
+        Err(e) => e.to_string(),
+    };
+    let waited_s = started.elapsed().as_secs_f64();
+    assert!(
+        error.contains("a subscriber connected to /iiwa/command/CartesianPose"),
+        "{error}"
+    );
+    assert!(!error.contains("/iiwa/state/"), "the state did arrive: {error}");
+    assert!((2.0..6.0).contains(&waited_s), "gave up after {waited_s:.3} s");
 }
 
 #[test]

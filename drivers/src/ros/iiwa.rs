@@ -20,10 +20,12 @@
 //!   `speed x dt` (translation) and `max_rotation_speed_deg_s x dt` (rotation) from the previous one,
 //!   where `speed = min(command speed, envelope max_speed_mm_s)` and `dt` is the time between the two
 //!   setpoints' header stamps (at most two stream periods, so a stalled stream never leaps). The
-//!   commanded tool speed, distance over stamp difference, therefore never exceeds the envelope. For the
-//!   first three periods after `iiwa_stack` connects the setpoint is repeated in place, so the
-//!   messages a just-connected subscriber may still lose are holds, and the first one it receives is
-//!   within a step of its pose.
+//!   commanded tool speed, distance over stamp difference, therefore never exceeds the envelope. A
+//!   setpoint nobody receives is lost, so the stream does not advance while `iiwa_stack`'s subscriber
+//!   holds no connection to the setpoint topic (asked of the ROS master and the subscriber's node every
+//!   100 ms, [`BusProbe`]; `connect` waits for it), and for the first five periods after the connection
+//!   shows it repeats the setpoint in place: the messages a just-connected subscriber may still lose
+//!   are holds, and the first one it receives is within a step of its pose.
 //! - **the robot:** SmartServo's relative joint velocity and acceleration (`setSmartServoLimits`, sent
 //!   by `connect`; `iiwa_stack`'s default 0.5 is lowered to `joint_relative_velocity`), a joint-space
 //!   cap only; in `DESIRED_FORCE`, the impedance mode's `max_cartesian_velocity` and
@@ -54,6 +56,7 @@ use std::time::Duration;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use roslibrust::ros1::{Publisher, Subscriber};
 
+use super::bus::BusProbe;
 use super::config::RosIiwaConfig;
 use super::msgs::{geometry_msgs, iiwa_msgs, std_msgs};
 use super::node::{RosNode, call_service_async, disconnected, protocol};
@@ -65,8 +68,12 @@ use crate::device::{
 };
 
 const MM_PER_M: f64 = 1000.0;
-/// Stream periods after `iiwa_stack` connects during which the setpoint is repeated in place.
-const LISTENER_SETTLE_PERIODS: f64 = 3.0;
+/// Stream periods after `iiwa_stack`'s connection first shows during which the setpoint is repeated in
+/// place: rospy lists a connection just before its link is up, rosjava just before the TCPROS header
+/// exchange.
+const LISTENER_SETTLE_PERIODS: f64 = 5.0;
+/// How often the driver asks whether `iiwa_stack` is connected to the setpoint topic ([`BusProbe`]).
+const LISTENER_POLL: Duration = Duration::from_millis(100);
 
 /// A measurement with the system-clock time it was taken (header) and received.
 #[derive(Debug, Clone, Copy)]
@@ -101,6 +108,11 @@ struct IiwaShared {
     pending: Option<PendingSend>,
     /// The wall-clock (Unix) time stamped on the last published setpoint, s.
     last_published_wall_s: Option<f64>,
+    /// Whether `iiwa_stack`'s subscriber held a connection to the setpoint topic at the last check.
+    robot_listening: bool,
+    /// Why the last check could not tell (the master unreachable), for `connect`'s error; the answer
+    /// before it stands meanwhile.
+    listening_unknown: Option<String>,
     /// When `iiwa_stack` was last seen to connect to the setpoint topic (wall clock, s); `None` while
     /// nobody listens.
     listener_since_wall_s: Option<f64>,
@@ -282,7 +294,8 @@ impl RosIiwa {
             node,
         };
         driver.spawn_state_listeners(pose_sub, wrench_sub);
-        driver.wait_until_ready(&publisher)?;
+        driver.spawn_listener_watch()?;
+        driver.wait_until_ready()?;
         driver.lower_joint_speed_limits()?;
         driver.configure_mode(None)?;
         {
@@ -357,14 +370,51 @@ impl RosIiwa {
         }));
     }
 
-    fn wait_until_ready(&self, publisher: &Publisher<geometry_msgs::PoseStamped>) -> Result<(), DeviceError> {
+    /// Watches, for as long as the driver lives, whether `iiwa_stack`'s subscriber is connected to the
+    /// setpoint topic ([`BusProbe`]): a setpoint published while it is not is lost.
+    fn spawn_listener_watch(&mut self) -> Result<(), DeviceError> {
+        let own_uri = self
+            .node
+            .block_on(self.node.handle.get_client_uri())
+            .map_err(|e| disconnected(&self.name, format!("this node's own URI: {e}")))?;
+        let caller_id = format!("/{}", self.config.node_name.trim_start_matches('/'));
+        let probe = BusProbe::new(&self.config.master_uri, &caller_id, &own_uri)
+            .map_err(|e| disconnected(&self.name, e))?;
+        let topic = self.config.resolve(&self.config.command_topic);
+        let shared = self.shared.clone();
+        self.tasks.push(self.node.spawn(async move {
+            loop {
+                let answer = probe.topic_received(&topic).await;
+                {
+                    let mut s = lock(&shared);
+                    // An answer the master could not give (unreachable for a moment) says nothing about
+                    // the robot's link, which does not go through the master: the last answer stands.
+                    match answer {
+                        Ok(listening) => {
+                            s.robot_listening = listening;
+                            s.listening_unknown = None;
+                        }
+                        Err(e) => s.listening_unknown = Some(e),
+                    }
+                }
+                tokio::time::sleep(LISTENER_POLL).await;
+            }
+        }));
+        Ok(())
+    }
+
+    fn wait_until_ready(&self) -> Result<(), DeviceError> {
         let deadline = std::time::Instant::now() + Duration::from_secs_f64(self.config.connect_timeout_s);
         loop {
-            let (has_pose, has_wrench) = {
+            let (has_pose, has_wrench, subscribed, unknown) = {
                 let s = lock(&self.shared);
-                (s.pose.is_some(), s.wrench.is_some())
+                (
+                    s.pose.is_some(),
+                    s.wrench.is_some(),
+                    s.robot_listening,
+                    s.listening_unknown.clone(),
+                )
             };
-            let subscribed = publisher.has_connected_clients();
             if has_pose && has_wrench && subscribed {
                 return Ok(());
             }
@@ -377,8 +427,11 @@ impl RosIiwa {
                     missing.push(self.config.resolve(&self.config.state_wrench_topic));
                 }
                 if !subscribed {
+                    let why = unknown
+                        .map(|e| format!(" (cannot tell: {e})"))
+                        .unwrap_or_default();
                     missing.push(format!(
-                        "a subscriber of {}",
+                        "a subscriber connected to {}{why}",
                         self.config.resolve(&self.config.command_topic)
                     ));
                 }
@@ -475,16 +528,15 @@ impl RosIiwa {
                 // A setpoint published while iiwa_stack is not (yet) subscribed is lost, and the first
                 // one it then receives would be several steps from its pose: the stream holds still
                 // (the setpoint does not advance) until someone listens.
-                let listened_to = publisher.has_connected_clients();
                 let (to_publish, release_force) = {
                     let mut s = lock(&shared);
                     watchdog(&mut s, &limits, now_s);
-                    if !listened_to {
+                    if !s.robot_listening {
                         s.listener_since_wall_s = None;
                         continue;
                     }
-                    // A subscriber reported as connected may still lose the first messages (its TCPROS
-                    // link is up before its callback runs): for the first periods the stream repeats the
+                    // A subscriber whose connection shows may still lose the first messages (its link
+                    // or header exchange is not quite done): for the first periods the stream repeats the
                     // setpoint in place, so whatever is lost is a hold, never a step.
                     let since = *s.listener_since_wall_s.get_or_insert(wall_s);
                     let settling = wall_s - since < LISTENER_SETTLE_PERIODS * period_s;

@@ -38,6 +38,8 @@ pub use config::{
 pub use time::StampMapper;
 
 #[cfg(feature = "ros")]
+mod bus;
+#[cfg(feature = "ros")]
 mod iiwa;
 #[cfg(feature = "ros")]
 mod images;

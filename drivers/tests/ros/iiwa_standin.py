@@ -24,7 +24,8 @@ and behaves as iiwa_stack's robot-side Java application does (iiwa_stack master,
   in DESIRED_FORCE mode the wrench holds the desired force on the requested axis, times --wrench-sign
   (MessageGenerator copies KUKA's getExternalForceTorque unchanged; its sign convention is not in the
   sources, so tests run both).
-- records every request and every setpoint with its arrival time.
+- records every request and every setpoint with its arrival time;
+- with --subscribe-after-s, subscribes to the setpoint topics only that long after READY.
 
 Control over stdin, one command a line: `stop_state`, `resume_state`, `force N` (publish N newtons on the
 probe axis, an overload), `clear_force`, `dump` (prints `DUMP {json}`), `quit`. Prints `READY` once its
@@ -48,6 +49,9 @@ parser.add_argument("--full-speed-m-s", type=float, default=1.0,
                     help="endpoint speed of a SmartServo motion at relative joint velocity 1, m/s")
 parser.add_argument("--switch-ms", type=float, default=30.0, help="how long a motion restart takes, ms")
 parser.add_argument("--wrench-sign", type=float, default=1.0, help="sign of the published wrench")
+parser.add_argument("--subscribe-after-s", type=float, default=0.0,
+                    help="subscribe to the setpoint topics only this long after READY (a robot application "
+                         "started after the driver, or slow to connect)")
 args = parser.parse_args()
 
 iiwa_msgs_py.install(args.gen_dir)
@@ -207,8 +211,19 @@ def angle_between(a, b):
 rospy.init_node("iiwa_standin", anonymous=False, disable_signals=True)
 pose_pub = rospy.Publisher(ns + "/state/CartesianPose", CartesianPose, queue_size=10)
 wrench_pub = rospy.Publisher(ns + "/state/CartesianWrench", CartesianWrench, queue_size=10)
-rospy.Subscriber(ns + "/command/CartesianPose", PoseStamped, on_setpoint_of("smart_servo"), queue_size=100)
-rospy.Subscriber(ns + "/command/CartesianPoseLin", PoseStamped, on_setpoint_of("lin"), queue_size=100)
+
+
+def subscribe_setpoints():
+    rospy.Subscriber(ns + "/command/CartesianPose", PoseStamped, on_setpoint_of("smart_servo"), queue_size=100)
+    rospy.Subscriber(ns + "/command/CartesianPoseLin", PoseStamped, on_setpoint_of("lin"), queue_size=100)
+
+
+if args.subscribe_after_s <= 0:
+    subscribe_setpoints()
+else:
+    later = threading.Timer(0.2 + args.subscribe_after_s, subscribe_setpoints)
+    later.daemon = True
+    later.start()
 rospy.Service(ns + "/configuration/ConfigureControlMode", ConfigureControlMode, on_configure)
 rospy.Service(ns + "/configuration/setSmartServoLimits", SetSmartServoJointSpeedLimits, on_joint_limits)
 rospy.Service(ns + "/configuration/setSmartServoLinLimits", SetSmartServoLinSpeedLimits, on_lin_limits)
