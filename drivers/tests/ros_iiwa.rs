@@ -354,11 +354,17 @@ fn poses_limits_and_force_mode_reach_the_robot_as_iiwa_stack_expects() {
 }
 
 /// The robot application subscribes to the setpoints 1.5 s after its state is up (started after
-/// marus, or slow to connect): `connect` waits for the connection, and none of the first move's
-/// setpoints is lost, so the first one the robot receives is within a step of its pose.
+/// marus, or slow to connect), while another node listens to them from the start (a `rostopic echo`):
+/// `connect` waits for the robot's own connection, and none of the first move's setpoints is lost, so
+/// the first one the robot receives is within a step of its pose.
 #[test]
 fn connect_waits_for_the_robot_to_receive_setpoints_and_the_first_is_within_a_step() {
     let master = RosMaster::start();
+    let mut eavesdropper = StandIn::spawn(
+        &master,
+        "eavesdropper.py",
+        &["/iiwa/command/CartesianPose".to_string()],
+    );
     let gen_dir = master.scratch().join("gen");
     let args: Vec<String> = [
         "--gen-dir",
@@ -386,9 +392,15 @@ fn connect_waits_for_the_robot_to_receive_setpoints_and_the_first_is_within_a_st
     let poses = events(&moved, "pose");
     assert!(!poses.is_empty(), "no setpoint reached the robot");
     let fastest_mm_s = assert_commanded_speed_within(&poses, &at(500.0, 0.0, 300.0), 40.0, 10.0);
+    eavesdropper.send("count");
+    let overheard: usize = eavesdropper
+        .expect_line("COUNT ", Duration::from_secs(5))
+        .parse()
+        .unwrap();
+    assert!(overheard > 0, "the other listener was connected too");
     eprintln!(
-        "measured: connect {connect_s:.3} s, {} setpoints received, first {:.4} mm from the start, \
-         fastest {fastest_mm_s:.3} mm/s",
+        "measured: connect {connect_s:.3} s, {} setpoints received ({overheard} by the other listener), \
+         first {:.4} mm from the start, fastest {fastest_mm_s:.3} mm/s",
         poses.len(),
         (Vector3::from_iterator(floats(&poses[0]["position"]).into_iter().map(|m| m * 1000.0))
             - Vector3::new(500.0, 0.0, 300.0))
@@ -418,10 +430,14 @@ fn connect_without_a_setpoint_subscriber_fails_naming_it() {
     };
     let waited_s = started.elapsed().as_secs_f64();
     assert!(
-        error.contains("a subscriber connected to /iiwa/command/CartesianPose"),
+        error.contains(
+            "a connection of /iiwa/iiwa_subscriber (subscriber_node) to /iiwa/command/CartesianPose"
+        ),
         "{error}"
     );
     assert!(!error.contains("/iiwa/state/"), "the state did arrive: {error}");
+    assert!(error.contains("has no connection"), "{error}");
+    eprintln!("measured: gave up after {waited_s:.3} s: {error}");
     assert!((2.0..6.0).contains(&waited_s), "gave up after {waited_s:.3} s");
 }
 

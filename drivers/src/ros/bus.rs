@@ -1,14 +1,13 @@
-//! Whether a topic this node publishes is really being received: some subscriber holds a connection
-//! from this node.
+//! Whether a topic this node publishes is really being received by a given node: that node holds a
+//! connection from this one.
 //!
 //! roslibrust's `Publisher::has_connected_clients` cannot say: it counts the receivers of the
 //! publication's internal channel, and the publication's own connection-accepting task always holds one,
-//! so it is true from `advertise` on, before any subscriber has connected. The ROS 1 APIs answer
-//! instead, as `rosnode info` does:
+//! so it is true from `advertise` on, before any subscriber has connected; nor would any subscriber do
+//! (a `rostopic echo` is not the robot). The ROS 1 APIs answer instead, as `rosnode info` does:
 //!
 //! ```text
-//!   master  getSystemState       -> the nodes subscribed to the topic (registration only)
-//!   master  lookupNode(node)     -> each one's XML-RPC server
+//!   master  lookupNode(node)     -> the node's XML-RPC server
 //!   node    getBusInfo           -> its connections: an inbound ("i") one on the topic whose
 //!                                   publisher is this node's URI means it receives our messages
 //! ```
@@ -49,46 +48,37 @@ impl BusProbe {
         })
     }
 
-    /// Whether some node subscribed to `topic` has a connection from this node, or why that could not
-    /// be found out (the master unreachable). A subscriber whose server does not answer (a crashed node
-    /// the master still lists) counts as not connected.
-    pub async fn topic_received(&self, topic: &str) -> Result<bool, String> {
-        let state: Vec<Vec<(String, Vec<String>)>> = self
+    /// Whether node `subscriber` (a global name) holds a connection on `topic` from this node.
+    pub async fn receives(&self, subscriber: &str, topic: &str) -> Reception {
+        let uri: String = match self
             .call(
                 &self.master_uri,
-                "getSystemState",
-                vec![self.caller_id.clone().into()],
+                "lookupNode",
+                vec![self.caller_id.clone().into(), subscriber.into()],
             )
             .await
-            .map_err(|e| format!("the master's getSystemState: {e}"))?;
-        // Publishers, subscribers, services, in that order.
-        let subscribers = state
-            .get(1)
-            .and_then(|subs| subs.iter().find(|(t, _)| t == topic))
-            .map(|(_, nodes)| nodes.as_slice())
-            .unwrap_or_default();
-        for node in subscribers {
-            let Ok(uri) = self
-                .call::<String>(
-                    &self.master_uri,
-                    "lookupNode",
-                    vec![self.caller_id.clone().into(), node.clone().into()],
-                )
-                .await
-            else {
-                continue;
-            };
-            let Ok(connections) = self
-                .call::<Vec<Vec<Value>>>(&uri, "getBusInfo", vec![self.caller_id.clone().into()])
-                .await
-            else {
-                continue;
-            };
-            if connections.iter().any(|c| inbound_from(c, topic, &self.own_uri)) {
-                return Ok(true);
+        {
+            Ok(uri) => uri,
+            Err(CallError::Refused(why)) => {
+                return Reception::NotConnected(format!("the master does not know {subscriber}: {why}"));
+            }
+            Err(CallError::Unreachable(e)) => {
+                return Reception::Unknown(format!("the master's lookupNode: {e}"));
+            }
+        };
+        match self
+            .call::<Vec<Vec<Value>>>(&uri, "getBusInfo", vec![self.caller_id.clone().into()])
+            .await
+        {
+            Ok(connections) if connections.iter().any(|c| inbound_from(c, topic, &self.own_uri)) => {
+                Reception::Connected
+            }
+            Ok(_) => Reception::NotConnected(format!("{subscriber} has no connection to {topic} from marus")),
+            // A crashed node the master still lists: not connected.
+            Err(CallError::Refused(e) | CallError::Unreachable(e)) => {
+                Reception::NotConnected(format!("{subscriber} at {uri} does not answer getBusInfo: {e}"))
             }
         }
-        Ok(false)
     }
 
     /// One XML-RPC call of the ROS APIs, answered `(code, status message, value)`; `code` 1 is success.
@@ -97,25 +87,44 @@ impl BusProbe {
         uri: &str,
         method: &str,
         params: Vec<Value>,
-    ) -> Result<T, String> {
-        let body = serde_xmlrpc::request_to_string(method, params).map_err(|e| e.to_string())?;
+    ) -> Result<T, CallError> {
+        let unreachable = |e: &dyn std::fmt::Display| CallError::Unreachable(e.to_string());
+        let body = serde_xmlrpc::request_to_string(method, params).map_err(|e| unreachable(&e))?;
         let text = self
             .http
             .post(uri)
             .body(body)
             .send()
             .await
-            .map_err(|e| e.to_string())?
+            .map_err(|e| unreachable(&e))?
             .text()
             .await
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| unreachable(&e))?;
         let (code, message, value) =
-            serde_xmlrpc::response_from_str::<(i32, String, T)>(&text).map_err(|e| e.to_string())?;
+            serde_xmlrpc::response_from_str::<(i32, String, T)>(&text).map_err(|e| unreachable(&e))?;
         if code != 1 {
-            return Err(format!("{method} answered {code}: {message}"));
+            return Err(CallError::Refused(format!("{method} answered {code}: {message}")));
         }
         Ok(value)
     }
+}
+
+/// What [`BusProbe::receives`] found out.
+pub(crate) enum Reception {
+    /// The node holds a connection from this one.
+    Connected,
+    /// It does not (it is unknown to the master, has crashed, or has not connected yet): why.
+    NotConnected(String),
+    /// The master could not be asked: why.
+    Unknown(String),
+}
+
+/// Why an XML-RPC call gave no value.
+enum CallError {
+    /// No answer, or not one of the ROS APIs'.
+    Unreachable(String),
+    /// An answer with a failure code (such as an unknown node).
+    Refused(String),
 }
 
 /// Whether one `getBusInfo` entry, `[id, destination, direction, transport, topic, ...]`, is an inbound

@@ -161,6 +161,11 @@ pub struct RosIiwaConfig {
     pub namespace: String,
     /// Pose setpoints (`geometry_msgs/PoseStamped`, metres); `command/CartesianPoseLin` for `SmartServoLIN`.
     pub command_topic: String,
+    /// The `iiwa_stack` node that subscribes to the setpoints (`ROSSmartServo` names it
+    /// `<robot name>/iiwa_subscriber`), resolved in the namespace. `connect` waits, and the setpoint stream
+    /// holds, until this node holds a connection from marus: another subscriber (a `rostopic echo`) is
+    /// not the robot.
+    pub subscriber_node: String,
     /// Measured endpoint pose (`iiwa_msgs/CartesianPose`).
     pub state_pose_topic: String,
     /// Measured external wrench (`iiwa_msgs/CartesianWrench`).
@@ -211,6 +216,7 @@ impl Default for RosIiwaConfig {
             node_name: "marus_iiwa".to_string(),
             namespace: "/iiwa".to_string(),
             command_topic: "command/CartesianPose".to_string(),
+            subscriber_node: "iiwa_subscriber".to_string(),
             state_pose_topic: "state/CartesianPose".to_string(),
             state_wrench_topic: "state/CartesianWrench".to_string(),
             control_mode_service: "configuration/ConfigureControlMode".to_string(),
@@ -238,6 +244,7 @@ impl RosIiwaConfig {
         check_name("namespace", &self.namespace)?;
         for (field, name) in [
             ("command_topic", &self.command_topic),
+            ("subscriber_node", &self.subscriber_node),
             ("state_pose_topic", &self.state_pose_topic),
             ("state_wrench_topic", &self.state_wrench_topic),
             ("control_mode_service", &self.control_mode_service),

@@ -22,7 +22,7 @@
 //!   setpoints' header stamps (at most two stream periods, so a stalled stream never leaps). The
 //!   commanded tool speed, distance over stamp difference, therefore never exceeds the envelope. A
 //!   setpoint nobody receives is lost, so the stream does not advance while `iiwa_stack`'s subscriber
-//!   holds no connection to the setpoint topic (asked of the ROS master and the subscriber's node every
+//!   node holds no connection to the setpoint topic (asked of the ROS master and that node every
 //!   100 ms, [`BusProbe`]; `connect` waits for it), and for the first five periods after the connection
 //!   shows it repeats the setpoint in place: the messages a just-connected subscriber may still lose
 //!   are holds, and the first one it receives is within a step of its pose.
@@ -56,7 +56,7 @@ use std::time::Duration;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use roslibrust::ros1::{Publisher, Subscriber};
 
-use super::bus::BusProbe;
+use super::bus::{BusProbe, Reception};
 use super::config::RosIiwaConfig;
 use super::msgs::{geometry_msgs, iiwa_msgs, std_msgs};
 use super::node::{RosNode, call_service_async, disconnected, protocol};
@@ -110,8 +110,8 @@ struct IiwaShared {
     last_published_wall_s: Option<f64>,
     /// Whether `iiwa_stack`'s subscriber held a connection to the setpoint topic at the last check.
     robot_listening: bool,
-    /// Why the last check could not tell (the master unreachable), for `connect`'s error; the answer
-    /// before it stands meanwhile.
+    /// Why the last check found no connection, or could not tell (the master unreachable: the answer
+    /// before it stands meanwhile), for `connect`'s error.
     listening_unknown: Option<String>,
     /// When `iiwa_stack` was last seen to connect to the setpoint topic (wall clock, s); `None` while
     /// nobody listens.
@@ -370,8 +370,9 @@ impl RosIiwa {
         }));
     }
 
-    /// Watches, for as long as the driver lives, whether `iiwa_stack`'s subscriber is connected to the
-    /// setpoint topic ([`BusProbe`]): a setpoint published while it is not is lost.
+    /// Watches, for as long as the driver lives, whether `iiwa_stack`'s subscriber node
+    /// (`subscriber_node`) is connected to the setpoint topic ([`BusProbe`]): a setpoint published while
+    /// it is not is lost.
     fn spawn_listener_watch(&mut self) -> Result<(), DeviceError> {
         let own_uri = self
             .node
@@ -381,20 +382,25 @@ impl RosIiwa {
         let probe = BusProbe::new(&self.config.master_uri, &caller_id, &own_uri)
             .map_err(|e| disconnected(&self.name, e))?;
         let topic = self.config.resolve(&self.config.command_topic);
+        let subscriber = self.config.resolve(&self.config.subscriber_node);
         let shared = self.shared.clone();
         self.tasks.push(self.node.spawn(async move {
             loop {
-                let answer = probe.topic_received(&topic).await;
+                let answer = probe.receives(&subscriber, &topic).await;
                 {
                     let mut s = lock(&shared);
                     // An answer the master could not give (unreachable for a moment) says nothing about
                     // the robot's link, which does not go through the master: the last answer stands.
                     match answer {
-                        Ok(listening) => {
-                            s.robot_listening = listening;
+                        Reception::Connected => {
+                            s.robot_listening = true;
                             s.listening_unknown = None;
                         }
-                        Err(e) => s.listening_unknown = Some(e),
+                        Reception::NotConnected(why) => {
+                            s.robot_listening = false;
+                            s.listening_unknown = Some(why);
+                        }
+                        Reception::Unknown(why) => s.listening_unknown = Some(why),
                     }
                 }
                 tokio::time::sleep(LISTENER_POLL).await;
@@ -427,11 +433,10 @@ impl RosIiwa {
                     missing.push(self.config.resolve(&self.config.state_wrench_topic));
                 }
                 if !subscribed {
-                    let why = unknown
-                        .map(|e| format!(" (cannot tell: {e})"))
-                        .unwrap_or_default();
+                    let why = unknown.map(|e| format!(" ({e})")).unwrap_or_default();
                     missing.push(format!(
-                        "a subscriber connected to {}{why}",
+                        "a connection of {} (subscriber_node) to {}{why}",
+                        self.config.resolve(&self.config.subscriber_node),
                         self.config.resolve(&self.config.command_topic)
                     ));
                 }

@@ -24,6 +24,8 @@ and behaves as iiwa_stack's robot-side Java application does (iiwa_stack master,
   in DESIRED_FORCE mode the wrench holds the desired force on the requested axis, times --wrench-sign
   (MessageGenerator copies KUKA's getExternalForceTorque unchanged; its sign convention is not in the
   sources, so tests run both).
+- runs as one node, NS/iiwa_subscriber (ROSSmartServo's name for the node receiving the setpoints,
+  whose connection the driver waits for);
 - records every request and every setpoint with its arrival time;
 - with --subscribe-after-s, subscribes to the setpoint topics only that long after READY.
 
@@ -34,6 +36,7 @@ topics and services are up.
 import argparse
 import json
 import math
+import os
 import sys
 import threading
 import time
@@ -55,6 +58,9 @@ parser.add_argument("--subscribe-after-s", type=float, default=0.0,
 args = parser.parse_args()
 
 iiwa_msgs_py.install(args.gen_dir)
+# One node, named as ROSSmartServo names the node that receives the setpoints (the real application
+# spreads its topics and services over several nodes of the robot's namespace).
+os.environ["ROS_NAMESPACE"] = args.namespace
 
 import rospy  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
@@ -208,7 +214,7 @@ def angle_between(a, b):
     return 2.0 * math.acos(min(1.0, dot))
 
 
-rospy.init_node("iiwa_standin", anonymous=False, disable_signals=True)
+rospy.init_node("iiwa_subscriber", anonymous=False, disable_signals=True)
 pose_pub = rospy.Publisher(ns + "/state/CartesianPose", CartesianPose, queue_size=10)
 wrench_pub = rospy.Publisher(ns + "/state/CartesianWrench", CartesianWrench, queue_size=10)
 
