@@ -112,7 +112,7 @@ struct IiwaShared {
     robot_listening: bool,
     /// Why the last check found no connection, or could not tell (the master unreachable: the answer
     /// before it stands meanwhile), for `connect`'s error.
-    listening_unknown: Option<String>,
+    listener_check_note: Option<String>,
     /// When `iiwa_stack` was last seen to connect to the setpoint topic (wall clock, s); `None` while
     /// nobody listens.
     listener_since_wall_s: Option<f64>,
@@ -394,13 +394,13 @@ impl RosIiwa {
                     match answer {
                         Reception::Connected => {
                             s.robot_listening = true;
-                            s.listening_unknown = None;
+                            s.listener_check_note = None;
                         }
                         Reception::NotConnected(why) => {
                             s.robot_listening = false;
-                            s.listening_unknown = Some(why);
+                            s.listener_check_note = Some(why);
                         }
-                        Reception::Unknown(why) => s.listening_unknown = Some(why),
+                        Reception::Unknown(why) => s.listener_check_note = Some(why),
                     }
                 }
                 tokio::time::sleep(LISTENER_POLL).await;
@@ -412,13 +412,13 @@ impl RosIiwa {
     fn wait_until_ready(&self) -> Result<(), DeviceError> {
         let deadline = std::time::Instant::now() + Duration::from_secs_f64(self.config.connect_timeout_s);
         loop {
-            let (has_pose, has_wrench, subscribed, unknown) = {
+            let (has_pose, has_wrench, subscribed, note) = {
                 let s = lock(&self.shared);
                 (
                     s.pose.is_some(),
                     s.wrench.is_some(),
                     s.robot_listening,
-                    s.listening_unknown.clone(),
+                    s.listener_check_note.clone(),
                 )
             };
             if has_pose && has_wrench && subscribed {
@@ -433,7 +433,7 @@ impl RosIiwa {
                     missing.push(self.config.resolve(&self.config.state_wrench_topic));
                 }
                 if !subscribed {
-                    let why = unknown.map(|e| format!(" ({e})")).unwrap_or_default();
+                    let why = note.map(|e| format!(" ({e})")).unwrap_or_default();
                     missing.push(format!(
                         "a connection of {} (subscriber_node) to {}{why}",
                         self.config.resolve(&self.config.subscriber_node),
@@ -530,9 +530,9 @@ impl RosIiwa {
                 // The setpoint's header stamp, and the time its step is computed from: the step over the
                 // stamp difference is the commanded speed, capped below.
                 let wall_s = wall_clock_unix_s();
-                // A setpoint published while iiwa_stack is not (yet) subscribed is lost, and the first
-                // one it then receives would be several steps from its pose: the stream holds still
-                // (the setpoint does not advance) until someone listens.
+                // A setpoint published while iiwa_stack's subscriber node is not (yet) connected is
+                // lost, and the first one it then receives would be several steps from its pose: the
+                // stream holds still (the setpoint does not advance) until that node is connected.
                 let (to_publish, release_force) = {
                     let mut s = lock(&shared);
                     watchdog(&mut s, &limits, now_s);
