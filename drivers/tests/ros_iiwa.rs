@@ -380,9 +380,10 @@ fn connect_waits_for_the_robot_to_receive_setpoints_and_the_first_is_within_a_st
     let started = Instant::now();
     let mut arm = connect_driver(&master, 1.0);
     let connect_s = started.elapsed().as_secs_f64();
-    // The stand-in subscribes 1.5 s after READY, which `spawn` waited for.
+    // The stand-in subscribes 1.5 s after printing READY, which `spawn` waited for (less the time the
+    // line took to arrive); without the wait, `connect` returns within a few tenths of a second.
     assert!(
-        connect_s >= 1.4,
+        connect_s >= 1.0,
         "connect returned after {connect_s:.3} s, before the robot subscribed"
     );
     let target = at(520.0, 10.0, 290.0);

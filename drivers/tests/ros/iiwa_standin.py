@@ -226,10 +226,6 @@ def subscribe_setpoints():
 
 if args.subscribe_after_s <= 0:
     subscribe_setpoints()
-else:
-    later = threading.Timer(0.2 + args.subscribe_after_s, subscribe_setpoints)
-    later.daemon = True
-    later.start()
 rospy.Service(ns + "/configuration/ConfigureControlMode", ConfigureControlMode, on_configure)
 rospy.Service(ns + "/configuration/setSmartServoLimits", SetSmartServoJointSpeedLimits, on_joint_limits)
 rospy.Service(ns + "/configuration/setSmartServoLinLimits", SetSmartServoLinSpeedLimits, on_lin_limits)
@@ -293,6 +289,11 @@ threading.Thread(target=control_loop, daemon=True).start()
 # Give the master time to register everything before the test connects.
 time.sleep(0.2)
 print("READY", flush=True)
+if args.subscribe_after_s > 0:
+    # Counted from READY, which the test waits for, however late a loaded machine prints it.
+    later = threading.Timer(args.subscribe_after_s, subscribe_setpoints)
+    later.daemon = True
+    later.start()
 
 for line in sys.stdin:
     words = line.split()
