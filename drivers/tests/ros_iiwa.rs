@@ -44,6 +44,13 @@ fn start(master: &RosMaster) -> (StandIn, RosIiwa) {
 
 /// The stand-in with extra arguments, and a driver reading its wrench with `force_sign`.
 fn start_with(master: &RosMaster, standin_args: &[&str], force_sign: f64) -> (StandIn, RosIiwa) {
+    let standin = spawn_standin(master, standin_args);
+    let arm = connect_driver(master, force_sign);
+    (standin, arm)
+}
+
+/// The stand-in at 100 Hz with extra arguments, its messages generated in the master's scratch folder.
+fn spawn_standin(master: &RosMaster, standin_args: &[&str]) -> StandIn {
     let gen_dir = master.scratch().join("gen");
     let mut args: Vec<String> = vec![
         "--gen-dir".into(),
@@ -52,9 +59,7 @@ fn start_with(master: &RosMaster, standin_args: &[&str], force_sign: f64) -> (St
         "100".into(),
     ];
     args.extend(standin_args.iter().map(|a| (*a).to_string()));
-    let standin = StandIn::spawn(master, "iiwa_standin.py", &args);
-    let arm = connect_driver(master, force_sign);
-    (standin, arm)
+    StandIn::spawn(master, "iiwa_standin.py", &args)
 }
 
 fn connect_driver(master: &RosMaster, force_sign: f64) -> RosIiwa {
@@ -365,18 +370,7 @@ fn connect_waits_for_the_robot_to_receive_setpoints_and_the_first_is_within_a_st
         "eavesdropper.py",
         &["/iiwa/command/CartesianPose".to_string()],
     );
-    let gen_dir = master.scratch().join("gen");
-    let args: Vec<String> = [
-        "--gen-dir",
-        &gen_dir.display().to_string(),
-        "--rate-hz",
-        "100",
-        "--subscribe-after-s",
-        "1.5",
-    ]
-    .map(String::from)
-    .to_vec();
-    let mut standin = StandIn::spawn(&master, "iiwa_standin.py", &args);
+    let mut standin = spawn_standin(&master, &["--subscribe-after-s", "1.5"]);
     let started = Instant::now();
     let mut arm = connect_driver(&master, 1.0);
     let connect_s = started.elapsed().as_secs_f64();
@@ -414,16 +408,7 @@ fn connect_waits_for_the_robot_to_receive_setpoints_and_the_first_is_within_a_st
 #[test]
 fn connect_without_a_setpoint_subscriber_fails_naming_it() {
     let master = RosMaster::start();
-    let gen_dir = master.scratch().join("gen");
-    let args: Vec<String> = [
-        "--gen-dir",
-        &gen_dir.display().to_string(),
-        "--subscribe-after-s",
-        "600",
-    ]
-    .map(String::from)
-    .to_vec();
-    let _standin = StandIn::spawn(&master, "iiwa_standin.py", &args);
+    let _standin = spawn_standin(&master, &["--subscribe-after-s", "600"]);
     let started = Instant::now();
     let error = match try_connect(&master, 1.0, 2.0) {
         Ok(_) => panic!("connected although nobody subscribes to the setpoints"),
