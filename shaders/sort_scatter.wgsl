@@ -1,53 +1,88 @@
-// sort_scatter: the third pass of the sorted paste, one invocation per pixel. Every contribution takes
-// the next slot of its voxel's run (key holds the cursor sort_scan left) and writes its place in
-// PLUS's paste order with its value and weight. Slots within a run are taken in whatever order the
-// invocations run; sort_apply restores the paste order.
+// sort_scatter: the third pass of the sorted paste, one invocation per run of RUN_PIXELS columns of a
+// row. Every contribution takes a slot of its voxel's entries (key holds the cursor sort_scan left) and
+// writes its place in PLUS's paste order with its value and weight. For nearest, consecutive pixels
+// that reach the same voxel take their slots with one atomic, then are walked again to write them. Slots
+// within a voxel's entries are taken in whatever order the invocations run; sort_apply restores the
+// paste order.
 // CPU mirror: engine/src/cpu/sort_scatter.rs.
 
 @group(0) @binding(3) var<storage, read_write> key: array<atomic<u32>>;
 @group(1) @binding(1) var<storage, read_write> entries: array<u32>;
 
-fn scatter(i: i32, order: u32, data: u32) {
-    let slot = atomicAdd(&key[i], 1u);
-    entries[2u * slot] = order;
-    entries[2u * slot + 1u] = data;
+// Writes the n nearest contributions to voxel i from columns [first, end) of row y, segment seg.
+fn scatter_run(i: i32, n: u32, first: i32, end: i32, y: i32, seg: u32) {
+    var slot = atomicAdd(&key[i], n);
+    var pos = pixel_position(first, y);
+    for (var x = first; x < end; x++) {
+        let value = pixel_value(x, y);
+        if value >= params.mode.z && nearest_target(pos) == i {
+            entries[2u * slot] = paste_order(x, y, seg, 0u);
+            entries[2u * slot + 1u] = value;
+            slot++;
+        }
+        pos += params.volume_from_image_x.xyz;
+    }
 }
 
-@compute @workgroup_size(64, 1, 1)
-fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    if gid.x >= params.image.x || gid.y >= params.image.y {
-        return;
-    }
-    let x = i32(gid.x);
-    let y = i32(gid.y);
-    let row = row_segments(y);
-    let value = pixel_value(x, y);
-    if segment_hits(row, x) == 0u || value < params.mode.z {
-        return;
-    }
-    let pos = pixel_position(x, y);
-    let base = cell_base(pos);
-    let frac = cell_frac(pos);
-    let linear = params.mode.x == 1u;
-    if linear && !cell_inside(base, frac) {
-        return;
-    }
-    for (var seg = 0u; seg < 2u; seg++) {
-        if x < row[2u * seg] || x > row[2u * seg + 1u] {
-            continue;
+// Nearest: one voxel per pixel, the run's voxel (-1 before the first), first column and size kept in
+// registers. Columns [first, end) of row y are all in segment seg.
+fn scatter_nearest(first: i32, end: i32, y: i32, seg: u32) {
+    var voxel = -1;
+    var start = 0;
+    var n = 0u;
+    var pos = pixel_position(first, y);
+    for (var x = first; x < end; x++) {
+        let i = nearest_target(pos);
+        if i >= 0 && pixel_value(x, y) >= params.mode.z {
+            if i != voxel {
+                if voxel >= 0 {
+                    scatter_run(voxel, n, start, x, y, seg);
+                }
+                voxel = i;
+                start = x;
+                n = 0u;
+            }
+            n++;
         }
-        if linear {
+        pos += params.volume_from_image_x.xyz;
+    }
+    if voxel >= 0 {
+        scatter_run(voxel, n, start, end, y, seg);
+    }
+}
+
+// Trilinear: every used corner takes its slot on its own (as in sort_count).
+fn scatter_linear(first: i32, end: i32, y: i32, seg: u32) {
+    var pos = pixel_position(first, y);
+    for (var x = first; x < end; x++) {
+        let value = pixel_value(x, y);
+        let base = cell_base(pos);
+        let frac = cell_frac(pos);
+        if value >= params.mode.z && cell_inside(base, frac) {
             for (var k = 0u; k < 8u; k++) {
                 let t = linear_target(base, frac, k);
                 if t.x >= 0 {
-                    scatter(t.x, paste_order(x, y, seg, k), value | (u32(t.y) << 8u));
+                    let slot = atomicAdd(&key[t.x], 1u);
+                    entries[2u * slot] = paste_order(x, y, seg, k);
+                    entries[2u * slot + 1u] = value | (u32(t.y) << 8u);
                 }
             }
+        }
+        pos += params.volume_from_image_x.xyz;
+    }
+}
+
+@compute @workgroup_size(64, 1, 1)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
+    let run = run_columns(gid.x + gid.y * groups.x * 64u);
+    let row = row_segments(run.z);
+    for (var seg = 0u; seg < 2u; seg++) {
+        let first = max(run.x, row[2u * seg]);
+        let end = min(run.y, row[2u * seg + 1u] + 1);
+        if params.mode.x == 1u {
+            scatter_linear(first, end, run.z, seg);
         } else {
-            let i = nearest_target(pos);
-            if i >= 0 {
-                scatter(i, paste_order(x, y, seg, 0u), value);
-            }
+            scatter_nearest(first, end, run.z, seg);
         }
     }
 }

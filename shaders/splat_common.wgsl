@@ -272,6 +272,22 @@ fn segment_hits(row: vec4<i32>, x: i32) -> u32 {
     return select(0u, 1u, x >= row.x && x <= row.y) + select(0u, 1u, x >= row.z && x <= row.w);
 }
 
+// sort_count and sort_scatter give each invocation RUN_PIXELS columns of one row: neighbouring pixels
+// mostly reach the same nearest voxel, so a run of them costs one atomic instead of one each (on a
+// software adapter, atomics on shared voxels were most of those passes).
+const RUN_PIXELS: i32 = 16;
+
+// Invocation id's columns [x, y) of row z, in a grid flattened over the rows' runs; empty past the frame.
+fn run_columns(id: u32) -> vec3<i32> {
+    let width = i32(params.image.x);
+    let runs = u32((width + RUN_PIXELS - 1) / RUN_PIXELS);
+    if runs == 0u || id / runs >= params.image.y {
+        return vec3<i32>(0, 0, 0);
+    }
+    let first = i32(id % runs) * RUN_PIXELS;
+    return vec3<i32>(first, min(first + RUN_PIXELS, width), i32(id / runs));
+}
+
 // A contribution's place in PLUS's paste order: rows, segment a before b, columns, corners.
 fn paste_order(x: i32, y: i32, seg: u32, k: u32) -> u32 {
     return ((u32(y) * 2u + seg) * params.image.x + u32(x)) * 8u + k;

@@ -870,6 +870,47 @@ fn struct_layouts_match_wgsl_reflection() {
     );
 }
 
+/// The constants the kernels and their CPU mirrors (and the host's dispatch sizes) share hold the same
+/// values in both languages.
+#[test]
+fn shared_constants_match_wgsl() {
+    use marus_engine::cpu::splat_common::{HEADER_TOUCHED, NO_VOXEL, RUN_PIXELS};
+    fn constant(source: &str, name: &str) -> i64 {
+        let module = naga::front::wgsl::parse_str(source).unwrap();
+        let (_, c) = module
+            .constants
+            .iter()
+            .find(|(_, c)| c.name.as_deref() == Some(name))
+            .unwrap_or_else(|| panic!("no constant {name}"));
+        match module.global_expressions[c.init] {
+            naga::Expression::Literal(naga::Literal::I32(v)) => i64::from(v),
+            naga::Expression::Literal(naga::Literal::U32(v)) => i64::from(v),
+            ref e => panic!("{name} is not an integer literal: {e:?}"),
+        }
+    }
+    for kernel in [marus_shaders::SORT_COUNT, marus_shaders::SORT_SCATTER] {
+        let source = kernel.source();
+        assert_eq!(
+            constant(&source, "RUN_PIXELS"),
+            i64::from(RUN_PIXELS),
+            "{}",
+            kernel.name
+        );
+        assert_eq!(
+            constant(&source, "HEADER_TOUCHED"),
+            HEADER_TOUCHED as i64,
+            "{}",
+            kernel.name
+        );
+        assert_eq!(
+            constant(&source, "NO_VOXEL"),
+            i64::from(NO_VOXEL),
+            "{}",
+            kernel.name
+        );
+    }
+}
+
 /// `auto` never takes a software rasteriser (lavapipe, llvmpipe, SwiftShader): on this machine and in CI
 /// the only adapter is lavapipe, so `auto` must be the CPU backend while `gpu` still opens lavapipe; on a
 /// machine with a hardware GPU, `auto` takes it.

@@ -276,6 +276,31 @@ pub fn nearest_target(p: &SplatParams, pos: [i32; 3]) -> Option<usize> {
     nearest_voxel(p, pos).and_then(|v| slab_index(p, v))
 }
 
+/// Columns per invocation of `sort_count` and `sort_scatter`: neighbouring pixels mostly reach the
+/// same nearest voxel, so a run of them costs one atomic instead of one each (on a software adapter,
+/// atomics on shared voxels were most of those passes).
+pub const RUN_PIXELS: u32 = 16;
+
+/// Invocation `id`'s columns `[first, end)` of row `y`, as `[first, end, y]`, in a grid flattened
+/// over the rows' runs; empty past the frame.
+#[inline]
+pub fn run_columns(p: &SplatParams, id: u32) -> [i32; 3] {
+    let width = p.image[0] as i32;
+    let runs = p.image[0].div_ceil(RUN_PIXELS);
+    if runs == 0 || id / runs >= p.image[1] {
+        return [0, 0, 0];
+    }
+    let first = (id % runs * RUN_PIXELS) as i32;
+    [first, (first + RUN_PIXELS as i32).min(width), (id / runs) as i32]
+}
+
+/// The position one column to the right of `pos` (what `pixel_position` gives for `x + 1`: integer
+/// sums, so stepping is exact).
+#[inline]
+pub fn step_column(p: &SplatParams, pos: [i32; 3]) -> [i32; 3] {
+    [0, 1, 2].map(|a| pos[a].wrapping_add(p.volume_from_image_x[a]))
+}
+
 /// How many of the row's segments hold column `x` (PLUS's optimised paster pastes a pixel both hold
 /// twice).
 #[inline]

@@ -11,8 +11,19 @@ use crate::backend::{BackendInfo, Dispatch, FrameSlot, Kernels, RunReport, pack_
 use crate::compound::CompoundError;
 use crate::compound::fill::FillTable;
 use crate::compound::mask::RowSegments;
+use crate::cpu::splat_common::RUN_PIXELS;
 use crate::image::GrayImage;
-use crate::layout::FillParams;
+use crate::layout::{FillParams, SplatParams};
+
+/// The workgroups (x, y) of `sort_count` and `sort_scatter`: one invocation per run of
+/// [`RUN_PIXELS`] columns of a row, in workgroups of 64, the grid flattened and folded into y past
+/// WebGPU's 65535 workgroups per dimension.
+fn run_groups(p: &SplatParams) -> [u32; 2] {
+    let runs = u64::from(p.image[0].div_ceil(RUN_PIXELS)) * u64::from(p.image[1]);
+    let groups = runs.div_ceil(64).max(1);
+    let x = groups.min(65535);
+    [x as u32, groups.div_ceil(x) as u32]
+}
 
 impl GpuKernels {
     /// The order-free MEAN: encodes `resolve_sums` on every slab (sums -> `packed` states).
@@ -230,8 +241,7 @@ impl Kernels for GpuKernels {
                             let Some(sort) = &self.sort else {
                                 return Err(gpu_error("sorted paste buffers not allocated"));
                             };
-                            let x = params.image[0].div_ceil(64);
-                            let y = params.image[1];
+                            let [x, y] = run_groups(params);
                             pass.set_bind_group(0, bg, &[offset]);
                             pass.set_bind_group(1, &sort.write_group, &[]);
                             pass.set_pipeline(&self.sort_count);
@@ -341,7 +351,11 @@ impl Kernels for GpuKernels {
             })
             .collect();
         self.encode_resolve_sums(&mut encoder);
-        encoder.clear_buffer(bricks, 0, None);
+        // Without hole-filling elements fill_holes only resolves the states: no brick is read.
+        let fills_holes = fill.iter().any(|p| p.counts[0] > 0);
+        if fills_holes {
+            encoder.clear_buffer(bricks, 0, None);
+        }
         {
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some("fill_holes"),
@@ -349,7 +363,7 @@ impl Kernels for GpuKernels {
             });
             // Every slab's bricks are marked before any slab is filled: a hole reads its neighbours'.
             pass.set_pipeline(&self.mark_bricks);
-            for (s, bg) in groups.iter().enumerate() {
+            for (s, bg) in groups.iter().enumerate().filter(|_| fills_holes) {
                 let voxel_groups = self.slabs[s].voxels.div_ceil(64).max(1) as u32;
                 pass.set_bind_group(0, bg, &[(s * stride) as u32]);
                 pass.dispatch_workgroups(voxel_groups.min(65535), voxel_groups.div_ceil(65535), 1);
