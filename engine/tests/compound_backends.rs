@@ -21,6 +21,7 @@ use marus_engine::compound::{
     HoleFillingElement, Method, PixelMask, PlusOptimization,
 };
 use marus_engine::cpu::fill_holes::{SlabStates, fill_holes};
+use marus_engine::cpu::resolve_states::resolve_states;
 use marus_engine::cpu::{compound_elect, compound_splat};
 use marus_engine::layout::{FillParams, SplatParams, VnnParams};
 use marus_engine::{GrayImage, TrackedFrame, Volume, VolumeGeometry};
@@ -107,7 +108,8 @@ fn run(
     (v, s, c)
 }
 
-/// The mirror of the `fill_holes` kernel run on `states` as one slab.
+/// The mirror of the GPU's resolve run on `states` as one slab: `fill_holes`, or `resolve_states`
+/// when there are no hole-filling elements.
 fn mirror_fill(states: &[u32], dims: [u32; 3], config: &CompoundConfig) -> Vec<u8> {
     let table = FillTable::new(&config.hole_filling);
     let words = states.len().div_ceil(4);
@@ -122,7 +124,11 @@ fn mirror_fill(states: &[u32], dims: [u32; 3], config: &CompoundConfig) -> Vec<u
         next: &[],
     };
     let mut out = vec![0u32; words];
-    fill_holes(&p, &view, &table.elements, &table.weights, None, &mut out);
+    if table.elements.is_empty() {
+        resolve_states(&p, states, &mut out);
+    } else {
+        fill_holes(&p, &view, &table.elements, &table.weights, None, &mut out);
+    }
     unpack_slabs(&[out], &[states.len()])
 }
 
@@ -491,7 +497,7 @@ fn cpu_and_gpu_agree_on_every_kernel() {
                 state_diffs == 0 && max_grey <= 1,
                 "{name}: {state_diffs} voxel states differ, max grey difference {max_grey}; volumes in {where_dumped}"
             );
-            // The GPU's hole filling is its CPU mirror's, to the bit (the CPU backend fills in PLUS's
+            // The GPU's resolve and hole filling are their CPU mirrors', to the bit (the CPU backend fills in PLUS's
             // f64 arithmetic instead, hence the one grey level above).
             let mirrored = mirror_fill(&gpu_states, g.dims, &config);
             let mirror_diffs = mirrored.iter().zip(&gpu.voxels).filter(|(a, b)| a != b).count();

@@ -107,8 +107,15 @@ pub const SORT_APPLY: Kernel = Kernel {
     uses_splat_common: true,
 };
 
+/// `resolve_states`: voxel states to grey values when there is no hole filling.
+pub const RESOLVE_STATES: Kernel = Kernel {
+    name: "resolve_states",
+    body: include_str!("../resolve_states.wgsl"),
+    uses_splat_common: false,
+};
+
 /// Every kernel.
-pub const ALL: [Kernel; 11] = [
+pub const ALL: [Kernel; 12] = [
     COMPOUND_ELECT,
     COMPOUND_SPLAT,
     SORT_COUNT,
@@ -120,6 +127,7 @@ pub const ALL: [Kernel; 11] = [
     COMPOUND_VNN,
     MARK_BRICKS,
     FILL_HOLES,
+    RESOLVE_STATES,
 ];
 
 #[cfg(test)]

@@ -20,6 +20,7 @@ pub mod compound_vnn;
 pub mod fill_holes;
 pub mod fill_plus;
 pub mod paste;
+pub mod resolve_states;
 pub mod resolve_sums;
 pub mod sort_apply;
 pub mod sort_count;

@@ -351,7 +351,7 @@ impl Kernels for GpuKernels {
             })
             .collect();
         self.encode_resolve_sums(&mut encoder);
-        // Without hole-filling elements fill_holes only resolves the states: no brick is read.
+        // Without hole-filling elements resolve_states only resolves the states: no brick is read.
         let fills_holes = fill.iter().any(|p| p.counts[0] > 0);
         if fills_holes {
             encoder.clear_buffer(bricks, 0, None);
@@ -368,7 +368,11 @@ impl Kernels for GpuKernels {
                 pass.set_bind_group(0, bg, &[(s * stride) as u32]);
                 pass.dispatch_workgroups(voxel_groups.min(65535), voxel_groups.div_ceil(65535), 1);
             }
-            pass.set_pipeline(&self.fill);
+            pass.set_pipeline(if fills_holes {
+                &self.fill
+            } else {
+                &self.resolve_states
+            });
             for ((s, p), bg) in fill.iter().enumerate().zip(&groups) {
                 let word_groups = p.counts[1].div_ceil(64).max(1);
                 pass.set_bind_group(0, bg, &[(s * stride) as u32]);

@@ -29,7 +29,9 @@
 //! instead, and the GPU's volume is checked against the `fill_holes` mirror, which searches every hole,
 //! so a wrong skip fails the parity test. All arithmetic is integer (PLUS's 14-bit fixed point, u32
 //! divisions, u64 as two u32), so the GPU and its mirrors agree on every voxel; the CPU backend's STICK
-//! follows PLUS's `f64` instead, so the two backends' filled voxels can differ by one grey level.
+//! follows PLUS's `f64` instead, so the two backends' filled voxels can differ by a grey level or two.
+//! Without hole-filling elements `resolve_states` takes `fill_holes`'s place (a software adapter would
+//! run `fill_holes`'s masked-off filling code for every word).
 //!
 //! Parts: `adapter` picks the wgpu adapter, `pipelines` opens the device and builds the kernels,
 //! `buffers` allocates, binds and reads back, `sorted_paste` sizes the counting sort's buffers, `kernels`
@@ -93,6 +95,7 @@ pub struct GpuKernels {
     vnn: wgpu::ComputePipeline,
     fill: wgpu::ComputePipeline,
     mark_bricks: wgpu::ComputePipeline,
+    resolve_states: wgpu::ComputePipeline,
     /// One word per 8x8x8 brick of the volume: whether it holds a known voxel (`mark_bricks`).
     bricks: Option<wgpu::Buffer>,
     sort_write_layout: wgpu::BindGroupLayout,

@@ -149,6 +149,7 @@ impl GpuKernels {
         let vnn = pipeline(marus_shaders::COMPOUND_VNN, &[&frame_layout]);
         let fill = pipeline(marus_shaders::FILL_HOLES, &[&fill_layout]);
         let mark_bricks = pipeline(marus_shaders::MARK_BRICKS, &[&fill_layout]);
+        let resolve_states = pipeline(marus_shaders::RESOLVE_STATES, &[&fill_layout]);
         let sort_count = pipeline(marus_shaders::SORT_COUNT, &[&frame_layout, &sort_write_layout]);
         let sort_scan = pipeline(marus_shaders::SORT_SCAN, &[&frame_layout, &sort_write_layout]);
         let sort_scatter = pipeline(marus_shaders::SORT_SCATTER, &[&frame_layout, &sort_write_layout]);
@@ -175,6 +176,7 @@ impl GpuKernels {
             vnn,
             fill,
             mark_bricks,
+            resolve_states,
             bricks: None,
             sort_write_layout,
             sort_apply_layout,
