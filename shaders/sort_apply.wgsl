@@ -10,6 +10,9 @@
 @group(1) @binding(0) var<storage, read> lists: array<u32>;
 @group(1) @binding(1) var<storage, read_write> entries: array<u32>;
 
+// Trilinear (true) or nearest, set per pipeline (see sort_count).
+override LINEAR: bool;
+
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let t = gid.x;
@@ -40,10 +43,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let s0 = state[v];
     var s = vec2<u32>((s0 >> 16u) & 0xFFu, s0 & 0xFFFFu);
-    let linear = params.mode.x == 1u;
     for (var i = start; i < end; i++) {
         let data = entries[2u * i + 1u];
-        if linear {
+        if LINEAR {
             s = apply_linear(s, data & 0xFFu, data >> 8u);
         } else {
             s = apply_nearest(s, data & 0xFFu);

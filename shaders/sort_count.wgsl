@@ -9,6 +9,10 @@
 @group(1) @binding(0) var<storage, read_write> lists: array<u32>;
 @group(1) @binding(2) var<storage, read_write> header: array<atomic<u32>>;
 
+// Trilinear (true) or nearest: set per pipeline (params.mode.x says the same), so that each pipeline
+// holds one of the two paths; a software adapter runs the masked-off side of a branch too.
+override LINEAR: bool;
+
 fn count(i: i32, hits: u32) {
     let before = atomicAdd(&key[i], hits);
     if before == 0u {
@@ -70,7 +74,7 @@ fn count_linear(run: vec3<i32>, row: vec4<i32>) {
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
     let run = run_columns(gid.x + gid.y * groups.x * 64u);
     let row = row_segments(run.z);
-    if params.mode.x == 1u {
+    if LINEAR {
         count_linear(run, row);
     } else {
         count_nearest(run, row);

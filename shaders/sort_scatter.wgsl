@@ -9,6 +9,9 @@
 @group(0) @binding(3) var<storage, read_write> key: array<atomic<u32>>;
 @group(1) @binding(1) var<storage, read_write> entries: array<u32>;
 
+// Trilinear (true) or nearest, set per pipeline (see sort_count).
+override LINEAR: bool;
+
 // Writes the n nearest contributions to voxel i from columns [first, end) of row y, segment seg.
 fn scatter_run(i: i32, n: u32, first: i32, end: i32, y: i32, seg: u32) {
     var slot = atomicAdd(&key[i], n);
@@ -79,7 +82,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     for (var seg = 0u; seg < 2u; seg++) {
         let first = max(run.x, row[2u * seg]);
         let end = min(run.y, row[2u * seg + 1u] + 1);
-        if params.mode.x == 1u {
+        if LINEAR {
             scatter_linear(first, end, run.z, seg);
         } else {
             scatter_nearest(first, end, run.z, seg);

@@ -244,14 +244,14 @@ impl Kernels for GpuKernels {
                             let [x, y] = run_groups(params);
                             pass.set_bind_group(0, bg, &[offset]);
                             pass.set_bind_group(1, &sort.write_group, &[]);
-                            pass.set_pipeline(&self.sort_count);
+                            pass.set_pipeline(self.sort_count.of(params));
                             pass.dispatch_workgroups(x, y, 1);
                             pass.set_pipeline(&self.sort_scan);
                             pass.dispatch_workgroups(1, 1, 1);
-                            pass.set_pipeline(&self.sort_scatter);
+                            pass.set_pipeline(self.sort_scatter.of(params));
                             pass.dispatch_workgroups(x, y, 1);
                             pass.set_bind_group(1, &sort.apply_group, &[]);
-                            pass.set_pipeline(&self.sort_apply);
+                            pass.set_pipeline(self.sort_apply.of(params));
                             pass.dispatch_workgroups_indirect(&sort.header, 0);
                         }
                         Dispatch::Splat { params, .. } => {

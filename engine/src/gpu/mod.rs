@@ -21,7 +21,10 @@
 //! counting sort of the frame's contributions by voxel, each run sorted into paste order and applied by
 //! one invocation), O(contributions) whatever the pose. The leader gather (`compound_elect`,
 //! `compound_splat`) takes a frame whose lists do not fit a binding, and on a software adapter one
-//! whose runs could pass llvmpipe's loop cap (see `loop_cap`).
+//! whose runs could pass llvmpipe's loop cap (see `loop_cap`). `sort_count` and `sort_scatter` take 16
+//! columns of a row per invocation, so that a run of nearest pixels reaching one voxel costs one atomic;
+//! the sorted paste's kernels have one pipeline per interpolation (their `LINEAR` override), because a
+//! software adapter runs the masked-off side of a branch too.
 //!
 //! Hole filling: `mark_bricks` marks the 8x8x8 bricks that hold a known voxel, and `fill_holes` leaves a
 //! hole with no marked brick within the elements' reach at 0 without searching (every element would
@@ -53,6 +56,8 @@ use std::collections::HashMap;
 use crate::backend::BackendInfo;
 use crate::compound::CompoundError;
 use crate::compound::fill::FillTable;
+use crate::cpu::splat_common::INTERPOLATION_LINEAR;
+use crate::layout::SplatParams;
 use sorted_paste::SortBuffers;
 
 /// Largest pool buffer, bytes (also capped by the device binding limit).
@@ -78,6 +83,25 @@ impl Slab {
     }
 }
 
+/// A sorted-paste kernel's two pipelines, its `LINEAR` override set for trilinear and for nearest: a
+/// software adapter runs both sides of a branch (the untaken one masked off), so each pipeline holds
+/// only its own path.
+struct ByInterpolation {
+    nearest: wgpu::ComputePipeline,
+    linear: wgpu::ComputePipeline,
+}
+
+impl ByInterpolation {
+    /// The pipeline of a splat's interpolation (`SplatParams::mode[0]`).
+    fn of(&self, params: &SplatParams) -> &wgpu::ComputePipeline {
+        if params.mode[0] == INTERPOLATION_LINEAR {
+            &self.linear
+        } else {
+            &self.nearest
+        }
+    }
+}
+
 /// wgpu device, pipelines and buffers.
 pub struct GpuKernels {
     info: BackendInfo,
@@ -100,10 +124,10 @@ pub struct GpuKernels {
     bricks: Option<wgpu::Buffer>,
     sort_write_layout: wgpu::BindGroupLayout,
     sort_apply_layout: wgpu::BindGroupLayout,
-    sort_count: wgpu::ComputePipeline,
+    sort_count: ByInterpolation,
     sort_scan: wgpu::ComputePipeline,
-    sort_scatter: wgpu::ComputePipeline,
-    sort_apply: wgpu::ComputePipeline,
+    sort_scatter: ByInterpolation,
+    sort_apply: ByInterpolation,
     sort: Option<SortBuffers>,
     /// The largest buffer the sorted paste may use (the compounder's binding limit).
     sort_limit_bytes: u64,

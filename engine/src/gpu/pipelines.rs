@@ -5,7 +5,7 @@ use std::collections::HashMap;
 
 use super::adapter::{AdapterPolicy, compute_backends, is_software_adapter, pick_adapter};
 use super::loop_cap::SOFTWARE_LOOP_CAP;
-use super::{GpuKernels, POOL_BUFFER_BYTES};
+use super::{ByInterpolation, GpuKernels, POOL_BUFFER_BYTES};
 use crate::backend::{BackendInfo, BackendKind};
 use crate::compound::CompoundError;
 use crate::layout::{FillParams, VnnParams};
@@ -34,6 +34,35 @@ fn uniform_entry(size: u64) -> wgpu::BindGroupLayoutEntry {
         },
         count: None,
     }
+}
+
+/// A compute pipeline of `kernel`'s `main` over `layouts`, its overrides set to `constants`.
+fn create_pipeline(
+    device: &wgpu::Device,
+    kernel: marus_shaders::Kernel,
+    layouts: &[&wgpu::BindGroupLayout],
+    constants: &[(&str, f64)],
+) -> wgpu::ComputePipeline {
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(kernel.name),
+        source: wgpu::ShaderSource::Wgsl(kernel.source().into()),
+    });
+    let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some(kernel.name),
+        bind_group_layouts: &layouts.iter().map(|l| Some(*l)).collect::<Vec<_>>(),
+        immediate_size: 0,
+    });
+    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some(kernel.name),
+        layout: Some(&pipeline_layout),
+        module: &module,
+        entry_point: Some("main"),
+        compilation_options: wgpu::PipelineCompilationOptions {
+            constants,
+            ..Default::default()
+        },
+        cache: None,
+    })
 }
 
 impl GpuKernels {
@@ -123,24 +152,14 @@ impl GpuKernels {
             label: Some("sort_apply lists"),
             entries: &[storage_entry(0, true), storage_entry(1, false)],
         });
-        let pipeline = |kernel: marus_shaders::Kernel, layouts: &[&wgpu::BindGroupLayout]| {
-            let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(kernel.name),
-                source: wgpu::ShaderSource::Wgsl(kernel.source().into()),
-            });
-            let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                label: Some(kernel.name),
-                bind_group_layouts: &layouts.iter().map(|l| Some(*l)).collect::<Vec<_>>(),
-                immediate_size: 0,
-            });
-            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(kernel.name),
-                layout: Some(&pipeline_layout),
-                module: &module,
-                entry_point: Some("main"),
-                compilation_options: wgpu::PipelineCompilationOptions::default(),
-                cache: None,
-            })
+        let pipeline_with = |kernel, layouts: &[&wgpu::BindGroupLayout], constants: &[(&str, f64)]| {
+            create_pipeline(&device, kernel, layouts, constants)
+        };
+        let pipeline = |kernel, layouts: &[&wgpu::BindGroupLayout]| pipeline_with(kernel, layouts, &[]);
+        // One pipeline per interpolation: the kernel's LINEAR override.
+        let by_interpolation = |kernel, layouts: &[&wgpu::BindGroupLayout]| ByInterpolation {
+            nearest: pipeline_with(kernel, layouts, &[("LINEAR", 0.0)]),
+            linear: pipeline_with(kernel, layouts, &[("LINEAR", 1.0)]),
         };
         let elect = pipeline(marus_shaders::COMPOUND_ELECT, &[&frame_layout]);
         let splat = pipeline(marus_shaders::COMPOUND_SPLAT, &[&frame_layout]);
@@ -150,10 +169,11 @@ impl GpuKernels {
         let fill = pipeline(marus_shaders::FILL_HOLES, &[&fill_layout]);
         let mark_bricks = pipeline(marus_shaders::MARK_BRICKS, &[&fill_layout]);
         let resolve_states = pipeline(marus_shaders::RESOLVE_STATES, &[&fill_layout]);
-        let sort_count = pipeline(marus_shaders::SORT_COUNT, &[&frame_layout, &sort_write_layout]);
+        let sort_count = by_interpolation(marus_shaders::SORT_COUNT, &[&frame_layout, &sort_write_layout]);
         let sort_scan = pipeline(marus_shaders::SORT_SCAN, &[&frame_layout, &sort_write_layout]);
-        let sort_scatter = pipeline(marus_shaders::SORT_SCATTER, &[&frame_layout, &sort_write_layout]);
-        let sort_apply = pipeline(marus_shaders::SORT_APPLY, &[&frame_layout, &sort_apply_layout]);
+        let sort_scatter =
+            by_interpolation(marus_shaders::SORT_SCATTER, &[&frame_layout, &sort_write_layout]);
+        let sort_apply = by_interpolation(marus_shaders::SORT_APPLY, &[&frame_layout, &sort_apply_layout]);
         let info = BackendInfo {
             kind: BackendKind::Gpu,
             adapter: adapter_info.name.clone(),
