@@ -868,12 +868,15 @@ fn struct_layouts_match_wgsl_reflection() {
             mode
         ]
     );
-    check!(
+    // WGSL has no includes: every kernel over a slab's states declares FillParams itself.
+    for kernel in [
         marus_shaders::FILL_HOLES,
-        FillParams,
-        "FillParams",
-        [dims, slab, counts]
-    );
+        marus_shaders::MARK_BRICKS,
+        marus_shaders::RESOLVE_SUMS,
+        marus_shaders::RESOLVE_STATES,
+    ] {
+        check!(kernel, FillParams, "FillParams", [dims, slab, counts]);
+    }
 }
 
 /// The constants the kernels and their CPU mirrors (and the host's dispatch sizes) share hold the same

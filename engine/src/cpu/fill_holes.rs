@@ -220,7 +220,23 @@ pub fn fill_holes(
     out: &mut [u32],
 ) {
     let plane = p.dims[0] as usize * p.dims[1] as usize;
-    let slab_voxels = (p.slab[1] - p.slab[0]) as usize * plane;
+    pack_grey_words(p, out, |local| {
+        let i = (local % p.dims[0] as usize) as i32;
+        let j = ((local % plane) / p.dims[0] as usize) as i32;
+        let k = (local / plane) as i32 + p.slab[0] as i32;
+        let global = p.slab[0] as usize * plane + local;
+        if near.is_some_and(|n| !n[global]) {
+            // A hole no element reaches stays 0; a known voxel is always "near" itself.
+            return 0;
+        }
+        fill_voxel(p, s, elements, weights, i, j, k)
+    });
+}
+
+/// The output words of a slab, one invocation per word as the kernels run: 4 grey values, x fastest,
+/// `grey(local)` giving the value of the slab's voxel `local`.
+pub fn pack_grey_words(p: &FillParams, out: &mut [u32], grey: impl Fn(usize) -> u32 + Sync) {
+    let slab_voxels = (p.slab[1] - p.slab[0]) as usize * p.dims[0] as usize * p.dims[1] as usize;
     out.par_iter_mut().enumerate().for_each(|(word, o)| {
         let mut packed = 0u32;
         for lane in 0..4 {
@@ -228,15 +244,7 @@ pub fn fill_holes(
             if local >= slab_voxels {
                 break;
             }
-            let i = (local % p.dims[0] as usize) as i32;
-            let j = ((local % plane) / p.dims[0] as usize) as i32;
-            let k = (local / plane) as i32 + p.slab[0] as i32;
-            let global = p.slab[0] as usize * plane + local;
-            if near.is_some_and(|n| !n[global]) {
-                // A hole no element reaches stays 0; a known voxel is always "near" itself.
-                continue;
-            }
-            packed |= fill_voxel(p, s, elements, weights, i, j, k) << (8 * lane);
+            packed |= grey(local) << (8 * lane);
         }
         *o = packed;
     });
