@@ -1,7 +1,7 @@
 //! The GPU backend behind the [`Kernels`] trait: allocating a volume's slabs, uploading frames and row
 //! tables, encoding each dispatch's kernels (the sorted paste or the leader gather, the order-free sums,
-//! VNN), and resolving the volume with `mark_bricks` and `fill_holes` (or on the host where the loop cap
-//! requires it).
+//! VNN), and resolving the volume with `mark_bricks` and `fill_holes` (`resolve_states` without hole
+//! filling; on the host where the loop cap requires it).
 
 use wgpu::util::DeviceExt;
 
