@@ -79,7 +79,8 @@ pub const FILL_HOLES: Kernel = Kernel {
     uses_splat_common: false,
 };
 
-/// `sort_count`: per pixel, count each voxel's contributions and list the touched voxels.
+/// `sort_count`: per run of `RUN_PIXELS` columns of a row, count each voxel's contributions and list the
+/// touched voxels.
 pub const SORT_COUNT: Kernel = Kernel {
     name: "sort_count",
     body: include_str!("../sort_count.wgsl"),
@@ -93,7 +94,8 @@ pub const SORT_SCAN: Kernel = Kernel {
     uses_splat_common: true,
 };
 
-/// `sort_scatter`: per pixel, write each contribution into its voxel's run.
+/// `sort_scatter`: per run of `RUN_PIXELS` columns of a row, write each contribution into its voxel's
+/// run.
 pub const SORT_SCATTER: Kernel = Kernel {
     name: "sort_scatter",
     body: include_str!("../sort_scatter.wgsl"),

@@ -2,12 +2,12 @@
 //! filling, 4 voxels per output word; a hole stays 0.
 
 use super::fill_holes::pack_grey_words;
-use crate::layout::FillParams;
+use crate::layout::{FillParams, state_acc, state_value};
 
 /// `resolve_states` over a slab's `states`, into `out` (one word per 4 voxels).
 pub fn resolve_states(p: &FillParams, states: &[u32], out: &mut [u32]) {
     pack_grey_words(p, out, |local| {
         let s = states[local];
-        if s & 0xFFFF != 0 { (s >> 16) & 0xFF } else { 0 }
+        if state_acc(s) != 0 { state_value(s) } else { 0 }
     });
 }

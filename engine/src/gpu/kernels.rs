@@ -15,14 +15,17 @@ use crate::cpu::splat_common::RUN_PIXELS;
 use crate::image::GrayImage;
 use crate::layout::{FillParams, SplatParams};
 
-/// The workgroups (x, y) of `sort_count` and `sort_scatter`: one invocation per run of
-/// [`RUN_PIXELS`] columns of a row, in workgroups of 64, the grid flattened and folded into y past
-/// WebGPU's 65535 workgroups per dimension.
+/// The workgroups (x, y) of a one-dimensional grid of `invocations` in workgroups of 64, folded into y
+/// past WebGPU's 65535 workgroups per dimension (the kernels index `gid.x + gid.y * groups.x * 64`).
+fn folded_groups(invocations: u64) -> [u32; 2] {
+    let groups = invocations.div_ceil(64).max(1);
+    [groups.min(65535) as u32, groups.div_ceil(65535) as u32]
+}
+
+/// The workgroups of `sort_count` and `sort_scatter`: one invocation per run of [`RUN_PIXELS`] columns
+/// of a row.
 fn run_groups(p: &SplatParams) -> [u32; 2] {
-    let runs = u64::from(p.image[0].div_ceil(RUN_PIXELS)) * u64::from(p.image[1]);
-    let groups = runs.div_ceil(64).max(1);
-    let x = groups.min(65535);
-    [x as u32, groups.div_ceil(x) as u32]
+    folded_groups(u64::from(p.image[0].div_ceil(RUN_PIXELS)) * u64::from(p.image[1]))
 }
 
 impl GpuKernels {
@@ -57,9 +60,9 @@ impl GpuKernels {
                 &params,
                 &[&s.state, &s.scratch, packed],
             );
-            let groups = (s.voxels.div_ceil(64).max(1)) as u32;
+            let [x, y] = folded_groups(s.voxels);
             pass.set_bind_group(0, &bg, &[(i * stride) as u32]);
-            pass.dispatch_workgroups(groups.min(65535), groups.div_ceil(65535), 1);
+            pass.dispatch_workgroups(x, y, 1);
         }
     }
 }
@@ -364,9 +367,9 @@ impl Kernels for GpuKernels {
             // Every slab's bricks are marked before any slab is filled: a hole reads its neighbours'.
             pass.set_pipeline(&self.mark_bricks);
             for (s, bg) in groups.iter().enumerate().filter(|_| fills_holes) {
-                let voxel_groups = self.slabs[s].voxels.div_ceil(64).max(1) as u32;
+                let [x, y] = folded_groups(self.slabs[s].voxels);
                 pass.set_bind_group(0, bg, &[(s * stride) as u32]);
-                pass.dispatch_workgroups(voxel_groups.min(65535), voxel_groups.div_ceil(65535), 1);
+                pass.dispatch_workgroups(x, y, 1);
             }
             pass.set_pipeline(if fills_holes {
                 &self.fill
@@ -374,9 +377,9 @@ impl Kernels for GpuKernels {
                 &self.resolve_states
             });
             for ((s, p), bg) in fill.iter().enumerate().zip(&groups) {
-                let word_groups = p.counts[1].div_ceil(64).max(1);
+                let [x, y] = folded_groups(u64::from(p.counts[1]));
                 pass.set_bind_group(0, bg, &[(s * stride) as u32]);
-                pass.dispatch_workgroups(word_groups.min(65535), word_groups.div_ceil(65535), 1);
+                pass.dispatch_workgroups(x, y, 1);
             }
         }
         self.queue.submit([encoder.finish()]);

@@ -21,10 +21,10 @@
 //! counting sort of the frame's contributions by voxel, each run sorted into paste order and applied by
 //! one invocation), O(contributions) whatever the pose. The leader gather (`compound_elect`,
 //! `compound_splat`) takes a frame whose lists do not fit a binding, and on a software adapter one
-//! whose runs could pass llvmpipe's loop cap (see `loop_cap`). `sort_count` and `sort_scatter` take 16
-//! columns of a row per invocation, so that a run of nearest pixels reaching one voxel costs one atomic;
-//! the sorted paste's kernels have one pipeline per interpolation (their `LINEAR` override), because a
-//! software adapter runs the masked-off side of a branch too.
+//! whose runs could pass llvmpipe's loop cap (see `loop_cap`). `sort_count` and `sort_scatter` take
+//! `RUN_PIXELS` columns of a row per invocation, so that a run of nearest pixels reaching one voxel
+//! costs one atomic; the sorted paste's kernels have one pipeline per interpolation (their `LINEAR`
+//! override), because a software adapter runs the masked-off side of a branch too.
 //!
 //! Hole filling: `mark_bricks` marks the 8x8x8 bricks that hold a known voxel, and `fill_holes` leaves a
 //! hole with no marked brick within the elements' reach at 0 without searching (every element would
