@@ -2,7 +2,7 @@
 # marus against PLUS's volume reconstructor on the same cases and the same cores, run alternately;
 # prints the ratio table of BENCHMARKS.md (see scripts/bench_vs_plus.py for what is measured).
 #
-#   scripts/bench-vs-plus.sh VRBENCH [--runs 5] [--threads 2] [--spacings 0.5 0.2]
+#   scripts/bench-vs-plus.sh VRBENCH [--runs 5] [--threads 2] [--spacings 0.5 0.2] [--backend cpu|gpu]
 #
 # VRBENCH: PLUS/IGSIO's reconstructor as a command-line program, built by scripts/plus-baseline/build.sh
 # (vtkIGSIOVolumeReconstructor, byte-identical to PLUS's regression volumes; about 10 min on 2 cores). marus is built here with

@@ -2,11 +2,12 @@
 """marus against PLUS's volume reconstructor (vrbench), run alternately on the same cases and cores.
 
     bench_vs_plus.py VRBENCH MARUS [--runs 5] [--threads 2] [--spacings 0.5 0.2] [--plus-data DIR]
+                     [--backend cpu|gpu]
 
 For each PLUS regression case of data/plus (NN MEAN + STICK, LINEAR MAXIMUM, TRUS NN LATEST with fan)
 at each spacing, the config is copied with OutputSpacing replaced, then vrbench (IGSIO's
-vtkIGSIOVolumeReconstructor, NumberOfThreads = --threads) and `marus compound --backend cpu`
-(RAYON_NUM_THREADS = --threads) run one after the other, --runs times. Each run's times are read from
+vtkIGSIOVolumeReconstructor, NumberOfThreads = --threads) and `marus compound --backend cpu` (or
+--backend gpu: the GPU path on whatever adapter wgpu finds; RAYON_NUM_THREADS = --threads) run one after the other, --runs times. Each run's times are read from
 the programs' own lines (vrbench: insert_s, fill_s, total_s; marus: `timing: ... insert_s= fill_s=
 total_s=`) and the whole process is timed here. The table gives medians and the ratios PLUS / marus
 (above 1: marus is faster), measured in this one run: the machine's speed varies from day to day, so
@@ -69,13 +70,14 @@ def main():
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--spacings", type=float, nargs="+", default=[0.5, 0.2])
+    ap.add_argument("--backend", choices=["cpu", "gpu"], default="cpu")
     ap.add_argument("--plus-data", default=str(pathlib.Path(__file__).resolve().parents[1] / "data" / "plus"))
     args = ap.parse_args()
     plus = pathlib.Path(args.plus_data)
     sequence = plus / "SpinePhantomFreehand.igs.mha"
     env = dict(os.environ, RAYON_NUM_THREADS=str(args.threads))
     load = os.getloadavg()
-    print(f"# {args.runs} alternating runs per case, {args.threads} thread(s) each; "
+    print(f"# marus --backend {args.backend}; {args.runs} alternating runs per case, {args.threads} thread(s) each; "
           f"load average before: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; {os.cpu_count()} cores")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -95,7 +97,7 @@ def main():
                     p_runs.append(dict(fields(line), wall_s=wall))
                     wall, out = timed(
                         [args.marus, "compound", "--input", sequence, "--config", config,
-                         "--output", marus_out, "--backend", "cpu"],
+                         "--output", marus_out, "--backend", args.backend],
                         env,
                     )
                     line = next(l for l in out.splitlines() if l.startswith("timing:"))
