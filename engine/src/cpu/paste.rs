@@ -16,7 +16,8 @@
 //!
 //! Along a row, consecutive pixels fall into the same voxel (nearest) or the same cell of 8 voxels
 //! (trilinear) several times where pixels are finer than voxels: a voxel's or a cell's state is loaded
-//! once, updated in registers pixel by pixel, and stored when the row leaves it. Trilinear pixels on a
+//! once, updated in registers pixel by pixel, and stored when the row leaves it (nearest LATEST, whose
+//! state is its last pixel's whatever it held, stores each pixel without loading). Trilinear pixels on a
 //! part's border reach voxels of both parts; each part applies only its own corners. The state equals
 //! `compound_splat::compound_sequential`'s (PLUS's single-threaded paster) at any thread count and for
 //! any cut, without intermediate records: the work is O(contributions) plus two divisions per row and
@@ -326,10 +327,16 @@ fn paste_nearest_runs(
     state: &[AtomicU32],
     loads_ahead: bool,
 ) {
+    let reject_below = p.mode[2];
+    let latest = p.mode[1] != COMPOUNDING_MEAN && p.mode[1] != COMPOUNDING_MAX;
+    let counts = p.mode[3] & 1 == 1;
+    if latest && !counts {
+        paste_nearest_latest(values, voxels, state, reject_below);
+        return;
+    }
     if loads_ahead {
         touch_ahead(voxels, state);
     }
-    let reject_below = p.mode[2];
     let mean = p.mode[1] == COMPOUNDING_MEAN;
     for (index, pixels) in owned_runs(voxels) {
         let cell = &state[index];
@@ -361,6 +368,19 @@ fn paste_nearest_runs(
             }
         }
         cell.store(pack_state(out, acc), Ordering::Relaxed);
+    }
+}
+
+/// LATEST without counts (PLUS's optimised pasters): a voxel's state is its last pixel's value with a
+/// full weight, whatever it held before, so every pixel that is not rejected is stored in paste order,
+/// and the last store wins, without loading a state or finding runs (whose end mispredicts once a run:
+/// a store per pixel costs less).
+fn paste_nearest_latest(values: &[u8], voxels: &[u32], state: &[AtomicU32], reject_below: u32) {
+    let full = pack_state(0, 256);
+    for (&index, &value) in voxels.iter().zip(values) {
+        if index != OUTSIDE && u32::from(value) >= reject_below {
+            state[index as usize].store(full | pack_state(u32::from(value), 0), Ordering::Relaxed);
+        }
     }
 }
 
