@@ -9,7 +9,8 @@
 //! ```text
 //!  the frame's extent along its longest volume axis, cut into parts:  | part 0 | part 1 | part 2 | ...
 //!  each part (in parallel): for every row, segment by segment, the columns whose voxel lies in the part
-//!          (a position is linear along a row, so they are one interval, found by two divisions), pasted
+//!          (a position is linear along a row, so they are one interval, whose ends move from row to
+//!          row by a fixed quotient and remainder: no division per row), pasted
 //!          straight into the volume, stepping the fixed-point position by the per-column change
 //!          (PLUS's FULL optimisation, the same integers as pixel_position)
 //! ```
@@ -20,7 +21,7 @@
 //! state is its last pixel's whatever it held, stores each pixel without loading). Trilinear pixels on a
 //! part's border reach voxels of both parts; each part applies only its own corners. The state equals
 //! `compound_splat::compound_sequential`'s (PLUS's single-threaded paster) at any thread count and for
-//! any cut, without intermediate records: the work is O(contributions) plus two divisions per row and
+//! any cut, without intermediate records: the work is O(contributions) plus a few additions per row and
 //! part. The GPU's sorted paste gets the same order by sorting.
 //!
 //! In a volume too large for the cache, a frame far from the last one has each row interval's nearest
@@ -36,8 +37,8 @@ use rayon::prelude::*;
 
 use super::compound_sum::FULL_WEIGHT;
 use super::splat_common::{
-    COMPOUNDING_MAX, COMPOUNDING_MEAN, INTERPOLATION_LINEAR, MIN_COMPOUND_WEIGHT, apply_linear,
-    apply_nearest, column_range, corner_weights, pixel_position, row_segments,
+    ALL_COLUMNS, COMPOUNDING_MAX, COMPOUNDING_MEAN, INTERPOLATION_LINEAR, MIN_COMPOUND_WEIGHT, apply_linear,
+    apply_nearest, corner_weights, pixel_position, row_segments,
 };
 use crate::compound::mask::RowSegments;
 use crate::layout::{FIXED_ONE, SUBTRACT_FLAG, SplatParams, pack_state, state_acc, state_value};
@@ -162,12 +163,177 @@ fn row_intervals<S: Sink>(row: RowSegments) -> [[i32; 2]; 3] {
     ]
 }
 
-/// Pastes row `y`'s pixels that reach `part`'s voxels, in paste order. `voxels` is scratch space.
+/// The bounds on a row's position that decide which of its columns a part pastes, as `(axis, lo, hi)`:
+/// on the cut axis, rounding into the part (nearest) or a cell with a corner in it (trilinear: floor
+/// in `[lo - 1, hi - 1]`); for trilinear also PLUS's bounds test, the whole cell inside the volume
+/// (`floor(position) + (fraction != 0) < dims` on each axis, that is `0 <= position <= (dims - 1) *
+/// FIXED_ONE`) and a corner in the slab's z range (`floor(z)` in `[slab start - 1, slab end - 1]`).
+/// Each is linear in the position, which is affine along the row, so the columns that pass are one
+/// interval per bound and the pixels are not tested one by one.
+fn part_bounds(p: &SplatParams, part: &Part) -> ([(usize, i32, i32); 5], usize) {
+    let a = part.axis;
+    let mut bounds = [(0, 0, 0); 5];
+    if p.mode[0] != INTERPOLATION_LINEAR {
+        let reach = (
+            a,
+            part.lo[a] * FIXED_ONE - FIXED_ONE / 2,
+            part.hi[a] * FIXED_ONE - FIXED_ONE / 2 - 1,
+        );
+        bounds[0] = reach;
+        return (bounds, 1);
+    }
+    bounds[0] = (a, (part.lo[a] - 1) * FIXED_ONE, part.hi[a] * FIXED_ONE - 1);
+    for axis in 0..3 {
+        bounds[1 + axis] = (axis, 0, (p.dims[axis] as i32 - 1) * FIXED_ONE);
+    }
+    bounds[4] = (
+        2,
+        (p.slab[0] as i32 - 1) * FIXED_ONE,
+        p.slab[1] as i32 * FIXED_ONE - 1,
+    );
+    (bounds, 5)
+}
+
+/// `floor(n / d)` for `n = n0 + y dn` and a fixed `d > 0`, stepped from row `y` to `y + 1` by an
+/// addition and a comparison instead of a division: the quotient and the remainder in `[0, d)` move by
+/// the fixed quotient and remainder of `dn / d`, carrying one when the remainder reaches `d`.
+#[derive(Debug, Clone, Copy)]
+struct SteppedQuotient {
+    quotient: i64,
+    remainder: i64,
+    step_quotient: i64,
+    step_remainder: i64,
+    divisor: i64,
+}
+
+impl SteppedQuotient {
+    fn new(n0: i64, dn: i64, divisor: i64) -> Self {
+        Self {
+            quotient: n0.div_euclid(divisor),
+            remainder: n0.rem_euclid(divisor),
+            step_quotient: dn.div_euclid(divisor),
+            step_remainder: dn.rem_euclid(divisor),
+            divisor,
+        }
+    }
+
+    #[inline]
+    fn advance(&mut self) {
+        self.quotient += self.step_quotient;
+        self.remainder += self.step_remainder;
+        if self.remainder >= self.divisor {
+            self.remainder -= self.divisor;
+            self.quotient += 1;
+        }
+    }
+}
+
+/// One bound's columns of consecutive rows, `[first, last]` as [`column_range`] gives them for the
+/// row's position `c(y) = t + y dy` on the bound's axis.
+#[derive(Debug, Clone, Copy)]
+enum BoundColumns {
+    /// The position moves along the row (`step != 0`): `first = -floor(first_n / |step|)` and `last =
+    /// floor(last_n / |step|)`, both numerators affine in y.
+    Moving {
+        first: SteppedQuotient,
+        last: SteppedQuotient,
+    },
+    /// The position is the same along the row: every column or none, as `c(y)` lies in `[lo, hi]`.
+    Fixed { c: i64, dy: i64, lo: i64, hi: i64 },
+}
+
+impl BoundColumns {
+    /// At row 0, for position `t + y dy + x step` and the bound `[lo, hi]`.
+    fn new(t: i32, dy: i32, step: i32, lo: i32, hi: i32) -> Self {
+        let (t, dy, lo, hi) = (i64::from(t), i64::from(dy), i64::from(lo), i64::from(hi));
+        let divisor = i64::from(step).abs();
+        match step.signum() {
+            // first = ceil((lo - c) / step), last = floor((hi - c) / step).
+            1 => Self::Moving {
+                first: SteppedQuotient::new(t - lo, dy, divisor),
+                last: SteppedQuotient::new(hi - t, -dy, divisor),
+            },
+            // first = ceil((c - hi) / -step), last = floor((c - lo) / -step).
+            -1 => Self::Moving {
+                first: SteppedQuotient::new(hi - t, -dy, divisor),
+                last: SteppedQuotient::new(t - lo, dy, divisor),
+            },
+            _ => Self::Fixed { c: t, dy, lo, hi },
+        }
+    }
+
+    /// This row's columns, then on to the next row.
+    #[inline]
+    fn next_row(&mut self) -> [i32; 2] {
+        match self {
+            Self::Moving { first, last } => {
+                // Quotients of numerators within 2^31 by a divisor of at least 1 fit i32.
+                let columns = [-first.quotient as i32, last.quotient as i32];
+                first.advance();
+                last.advance();
+                columns
+            }
+            Self::Fixed { c, dy, lo, hi } => {
+                let inside = (*lo..=*hi).contains(c);
+                *c += *dy;
+                if inside { ALL_COLUMNS } else { [1, 0] }
+            }
+        }
+    }
+}
+
+/// The columns of each row of a frame that can reach one part (all its [`part_bounds`] at once),
+/// from row 0 on, one row per call: the same intervals as [`column_range`] per row and bound, without
+/// its two divisions.
+struct PartColumns {
+    bounds: [BoundColumns; 5],
+    count: usize,
+}
+
+impl PartColumns {
+    fn new(p: &SplatParams, part: &Part) -> Self {
+        let (bounds, count) = part_bounds(p, part);
+        Self {
+            bounds: bounds.map(|(axis, lo, hi)| {
+                BoundColumns::new(
+                    p.volume_from_image_t[axis],
+                    p.volume_from_image_y[axis],
+                    p.volume_from_image_x[axis],
+                    lo,
+                    hi,
+                )
+            }),
+            count,
+        }
+    }
+
+    #[inline]
+    fn next_row(&mut self) -> [i32; 2] {
+        let mut columns = ALL_COLUMNS;
+        for bound in &mut self.bounds[..self.count] {
+            let [first, last] = bound.next_row();
+            columns = [columns[0].max(first), columns[1].min(last)];
+        }
+        columns
+    }
+}
+
+/// A row of the frame, and its columns that can reach a part ([`PartColumns`]).
+#[derive(Debug, Clone, Copy)]
+struct PartRow {
+    y: i32,
+    columns: [i32; 2],
+}
+
+/// Pastes a row's pixels that reach `part`'s voxels, in paste order. `voxels` is scratch space.
 fn paste_row<S: Sink>(
     p: &SplatParams,
     pixels: &[u8],
     rows: &[RowSegments],
-    y: i32,
+    PartRow {
+        y,
+        columns: [reach_first, reach_last],
+    }: PartRow,
     part: &Part,
     sink: &S,
     voxels: &mut Vec<u32>,
@@ -186,36 +352,6 @@ fn paste_row<S: Sink>(
         p.volume_from_image_x[1],
         p.volume_from_image_x[2],
     ];
-    let a = part.axis;
-    // The positions on the cut axis whose pixels reach the part: rounding into it (nearest), or a cell
-    // with a corner in it (trilinear: floor in [lo - 1, hi - 1]).
-    let (reach_lo, reach_hi) = if linear {
-        ((part.lo[a] - 1) * FIXED_ONE, part.hi[a] * FIXED_ONE - 1)
-    } else {
-        (
-            part.lo[a] * FIXED_ONE - FIXED_ONE / 2,
-            part.hi[a] * FIXED_ONE - FIXED_ONE / 2 - 1,
-        )
-    };
-    let [mut reach_first, mut reach_last] = column_range(at_row[a], step[a], reach_lo, reach_hi);
-    if linear {
-        // PLUS's bounds test of a trilinear pixel, its whole cell inside the volume (`floor(position) +
-        // (fraction != 0) < dims` on each axis, that is `0 <= position <= (dims - 1) * FIXED_ONE`), and a
-        // corner in the slab's z range (`floor(z)` in `[slab start - 1, slab end - 1]`), are linear
-        // bounds on the position, which is affine along the row: the columns that pass are one interval
-        // per axis, so the pixels are not tested one by one.
-        let in_volume = (0..3).map(|axis| (axis, 0, (p.dims[axis] as i32 - 1) * FIXED_ONE));
-        let in_slab = (
-            2,
-            (p.slab[0] as i32 - 1) * FIXED_ONE,
-            p.slab[1] as i32 * FIXED_ONE - 1,
-        );
-        for (axis, lo, hi) in in_volume.chain([in_slab]) {
-            let [first, last] = column_range(at_row[axis], step[axis], lo, hi);
-            reach_first = reach_first.max(first);
-            reach_last = reach_last.min(last);
-        }
-    }
     let row_start = y as usize * p.image[0] as usize;
     for [first, last] in row_intervals::<S>(row) {
         let xs = first.max(0).max(reach_first);
@@ -805,8 +941,12 @@ fn paste_into<S: Sink>(
         .zip(&mut scratch.voxels[..])
         .with_max_len(1)
         .for_each(|(part, voxels)| {
+            let mut part_columns = PartColumns::new(p, part);
             for y in 0..h {
-                paste_row(p, pixels, rows, y, part, sink, voxels);
+                let columns = part_columns.next_row();
+                if columns[0] <= columns[1] {
+                    paste_row(p, pixels, rows, PartRow { y, columns }, part, sink, voxels);
+                }
             }
         });
 }
@@ -935,6 +1075,42 @@ mod tests {
             !scratch.loads_ahead(&frame(50.0), large - 1),
             "a slab small enough for the cache"
         );
+    }
+
+    /// Row by row, the stepped columns of a bound are [`column_range`]'s, for moving and fixed
+    /// positions, steps of either sign and rows whose numerators cross zero.
+    #[test]
+    fn stepped_columns_equal_column_range_row_by_row() {
+        use crate::cpu::splat_common::column_range;
+        // A small deterministic generator: the cases must not depend on a seed to be reproducible.
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut draw = |range: i32| {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((state >> 33) as i64 % (2 * i64::from(range) + 1) - i64::from(range)) as i32
+        };
+        let mut mismatches = 0;
+        let mut rows = 0;
+        for case in 0..4000 {
+            let t = draw(40 * FIXED_ONE);
+            let dy = draw(FIXED_ONE / 2);
+            // Every tenth case a position fixed along the row; small steps too.
+            let step = if case % 10 == 0 {
+                0
+            } else {
+                draw(if case % 3 == 0 { 40 } else { FIXED_ONE })
+            };
+            let lo = draw(30 * FIXED_ONE);
+            let hi = lo + draw(20 * FIXED_ONE).abs();
+            let mut bound = BoundColumns::new(t, dy, step, lo, hi);
+            for y in 0..300 {
+                let c = t + y * dy;
+                mismatches += u32::from(bound.next_row() != column_range(c, step, lo, hi));
+                rows += 1;
+            }
+        }
+        assert_eq!(mismatches, 0, "rows whose stepped columns differ, of {rows}");
     }
 
     /// Every (running mean, count, value) a nearest-neighbour MEAN voxel can hold gives PLUS's quotient.

@@ -135,7 +135,7 @@ pub fn ceil_div(a: i32, b: i32) -> i32 {
 }
 
 /// "Every column" for [`column_range`] (columns are far below 2^30).
-const ALL_COLUMNS: [i32; 2] = [-(1 << 30), 1 << 30];
+pub const ALL_COLUMNS: [i32; 2] = [-(1 << 30), 1 << 30];
 
 /// The columns x of a row whose position `c + x * step` on one axis lies in `[lo, hi]`, as
 /// `[first, last]` (first > last when there are none). Positions stay within 2^29 (`params.rs`), so no
