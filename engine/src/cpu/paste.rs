@@ -44,8 +44,10 @@ use crate::compound::mask::RowSegments;
 use crate::layout::{FIXED_ONE, SUBTRACT_FLAG, SplatParams, pack_state, state_acc, state_value};
 
 /// Parts per thread: more parts than threads let rayon balance frames whose pixels crowd into a few
-/// voxel layers of the cut axis.
-const PARTS_PER_THREAD: usize = 8;
+/// voxel layers of the cut axis (and a core taken by another process), but each part walks every row
+/// of the frame and sets up its own stretch of each: on 2 cores 4 measured 1.0-1.18x faster than 8,
+/// and 2 between 0.93x and 1.11x of 4.
+const PARTS_PER_THREAD: usize = 4;
 /// The thinnest part, in voxel layers: thinner parts would recompute too many trilinear border pixels.
 const MIN_PART_LAYERS: i32 = 4;
 
