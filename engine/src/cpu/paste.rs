@@ -514,10 +514,9 @@ fn paste_nearest_runs(
 /// and the last store wins, without loading a state or finding runs (whose end mispredicts once a run:
 /// a store per pixel costs less).
 fn paste_nearest_latest(values: &[u8], voxels: &[u32], state: &[AtomicU32], reject_below: u32) {
-    let full = pack_state(0, 256);
     for (&index, &value) in voxels.iter().zip(values) {
         if index != OUTSIDE && u32::from(value) >= reject_below {
-            state[index as usize].store(full | pack_state(u32::from(value), 0), Ordering::Relaxed);
+            state[index as usize].store(pack_state(u32::from(value), 256), Ordering::Relaxed);
         }
     }
 }
