@@ -5,14 +5,8 @@
 // the same, without searching the empty space around a sparse sweep.
 // CPU mirror: engine/src/cpu/fill_holes.rs (which searches every hole: the GPU's skip is checked
 // against it).
+// `params` (FillParams, binding 0) is fill_common.wgsl's, prepended to this file.
 
-struct FillParams {
-    dims: vec4<u32>,
-    slab: vec4<u32>,
-    counts: vec4<u32>,
-}
-
-@group(0) @binding(0) var<uniform> params: FillParams;
 @group(0) @binding(1) var<storage, read> elements: array<vec4<u32>>;
 @group(0) @binding(2) var<storage, read> weights: array<u32>;
 @group(0) @binding(3) var<storage, read> prev_states: array<u32>;

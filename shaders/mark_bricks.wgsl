@@ -3,14 +3,8 @@
 // could reach. The bricks are cleared before the first slab. No CPU mirror: the CPU backend computes the
 // exact dilated mask of the known voxels instead (engine/src/cpu/fill_plus.rs, near_known); the GPU's
 // filled volume is checked against the hole-filling mirror, which searches every hole.
+// `params` (FillParams, binding 0) is fill_common.wgsl's, prepended to this file.
 
-struct FillParams {
-    dims: vec4<u32>,
-    slab: vec4<u32>,
-    counts: vec4<u32>,
-}
-
-@group(0) @binding(0) var<uniform> params: FillParams;
 @group(0) @binding(4) var<storage, read> states: array<u32>;
 @group(0) @binding(7) var<storage, read_write> bricks: array<atomic<u32>>;
 

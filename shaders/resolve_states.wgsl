@@ -2,14 +2,8 @@
 // word (4 voxels): a hole stays 0. fill_holes gives the same words, but a software adapter runs the
 // masked-off hole-filling code of every invocation, so without elements this kernel takes its place.
 // CPU mirror: engine/src/cpu/resolve_states.rs.
+// `params` (FillParams, binding 0) is fill_common.wgsl's, prepended to this file.
 
-struct FillParams {
-    dims: vec4<u32>,
-    slab: vec4<u32>,
-    counts: vec4<u32>,
-}
-
-@group(0) @binding(0) var<uniform> params: FillParams;
 @group(0) @binding(4) var<storage, read> states: array<u32>;
 @group(0) @binding(6) var<storage, read_write> out_words: array<u32>;
 

@@ -1,14 +1,8 @@
 // resolve_sums: the order-free MEAN's voxel states from its sums, for fill_holes: grey value =
 // weighted / weight rounded half up (255 where the sum may have wrapped), accumulation =
 // min(weight, 65535) as PLUS keeps it. CPU mirror: engine/src/cpu/resolve_sums.rs.
+// `params` (FillParams, binding 0) is fill_common.wgsl's, prepended to this file.
 
-struct FillParams {
-    dims: vec4<u32>,
-    slab: vec4<u32>,
-    counts: vec4<u32>,
-}
-
-@group(0) @binding(0) var<uniform> params: FillParams;
 @group(0) @binding(1) var<storage, read> weight: array<u32>;
 @group(0) @binding(2) var<storage, read> weighted: array<u32>;
 @group(0) @binding(3) var<storage, read_write> state: array<u32>;

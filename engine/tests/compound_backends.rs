@@ -868,13 +868,19 @@ fn struct_layouts_match_wgsl_reflection() {
             mode
         ]
     );
-    // WGSL has no includes: every kernel over a slab's states declares FillParams itself.
+    // Every kernel over a slab's states takes FillParams from fill_common.wgsl.
     for kernel in [
         marus_shaders::FILL_HOLES,
         marus_shaders::MARK_BRICKS,
         marus_shaders::RESOLVE_SUMS,
         marus_shaders::RESOLVE_STATES,
     ] {
+        assert_eq!(
+            kernel.preamble,
+            Some(marus_shaders::FILL_COMMON),
+            "{}",
+            kernel.name
+        );
         check!(kernel, FillParams, "FillParams", [dims, slab, counts]);
     }
 }

@@ -2,11 +2,15 @@
 //!
 //! Each kernel `shaders/<name>.wgsl` has a CPU mirror `engine/src/cpu/<name>.rs` and a pipeline labelled
 //! `"<name>"`; the two are written in the same shape so they can be compared line by line. The splat
-//! kernels share `splat_common.wgsl` (structs, bindings 0..2, PLUS's fixed-point helpers), which is
-//! prepended to them here (WGSL has no includes).
+//! kernels share `splat_common.wgsl` (structs, bindings 0..2, PLUS's fixed-point helpers), and the
+//! kernels over a slab's voxel states share `fill_common.wgsl` (`FillParams`, binding 0): each is
+//! prepended to its kernels here (WGSL has no includes).
 
 /// Helpers shared by the splat kernels (mirror: `engine/src/cpu/splat_common.rs`).
 pub const SPLAT_COMMON: &str = include_str!("../splat_common.wgsl");
+/// `FillParams` and its binding, shared by the kernels over a slab's voxel states (mirror:
+/// `engine/src/layout.rs`).
+pub const FILL_COMMON: &str = include_str!("../fill_common.wgsl");
 
 /// A kernel: its pipeline label and complete WGSL source.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -15,17 +19,16 @@ pub struct Kernel {
     pub name: &'static str,
     /// The kernel's own file.
     pub body: &'static str,
-    /// Whether `SPLAT_COMMON` goes in front.
-    pub uses_splat_common: bool,
+    /// The shared source that goes in front (`SPLAT_COMMON` or `FILL_COMMON`), if any.
+    pub preamble: Option<&'static str>,
 }
 
 impl Kernel {
     /// The complete source handed to the shader compiler.
     pub fn source(&self) -> String {
-        if self.uses_splat_common {
-            format!("{SPLAT_COMMON}\n{}", self.body)
-        } else {
-            self.body.to_string()
+        match self.preamble {
+            Some(preamble) => format!("{preamble}\n{}", self.body),
+            None => self.body.to_string(),
         }
     }
 }
@@ -34,49 +37,49 @@ impl Kernel {
 pub const COMPOUND_ELECT: Kernel = Kernel {
     name: "compound_elect",
     body: include_str!("../compound_elect.wgsl"),
-    uses_splat_common: true,
+    preamble: Some(SPLAT_COMMON),
 };
 
 /// `compound_splat`: per voxel leader, apply the frame's contributions in PLUS order.
 pub const COMPOUND_SPLAT: Kernel = Kernel {
     name: "compound_splat",
     body: include_str!("../compound_splat.wgsl"),
-    uses_splat_common: true,
+    preamble: Some(SPLAT_COMMON),
 };
 
 /// `compound_sum`: per pixel, add to the order-free MEAN's integer sums.
 pub const COMPOUND_SUM: Kernel = Kernel {
     name: "compound_sum",
     body: include_str!("../compound_sum.wgsl"),
-    uses_splat_common: true,
+    preamble: Some(SPLAT_COMMON),
 };
 
 /// `resolve_sums`: the order-free MEAN's states from its sums.
 pub const RESOLVE_SUMS: Kernel = Kernel {
     name: "resolve_sums",
     body: include_str!("../resolve_sums.wgsl"),
-    uses_splat_common: false,
+    preamble: Some(FILL_COMMON),
 };
 
 /// `compound_vnn`: backward gather from the nearest frame plane.
 pub const COMPOUND_VNN: Kernel = Kernel {
     name: "compound_vnn",
     body: include_str!("../compound_vnn.wgsl"),
-    uses_splat_common: false,
+    preamble: None,
 };
 
 /// `mark_bricks`: per voxel, mark the 8x8x8 bricks that hold a known voxel (for `fill_holes`).
 pub const MARK_BRICKS: Kernel = Kernel {
     name: "mark_bricks",
     body: include_str!("../mark_bricks.wgsl"),
-    uses_splat_common: false,
+    preamble: Some(FILL_COMMON),
 };
 
 /// `fill_holes`: resolve states to grey values and apply PLUS hole filling.
 pub const FILL_HOLES: Kernel = Kernel {
     name: "fill_holes",
     body: include_str!("../fill_holes.wgsl"),
-    uses_splat_common: false,
+    preamble: Some(FILL_COMMON),
 };
 
 /// `sort_count`: per run of `RUN_PIXELS` columns of a row, count each voxel's contributions and list the
@@ -84,14 +87,14 @@ pub const FILL_HOLES: Kernel = Kernel {
 pub const SORT_COUNT: Kernel = Kernel {
     name: "sort_count",
     body: include_str!("../sort_count.wgsl"),
-    uses_splat_common: true,
+    preamble: Some(SPLAT_COMMON),
 };
 
 /// `sort_scan`: one workgroup, the touched voxels' first entries (a prefix sum of their counts).
 pub const SORT_SCAN: Kernel = Kernel {
     name: "sort_scan",
     body: include_str!("../sort_scan.wgsl"),
-    uses_splat_common: true,
+    preamble: Some(SPLAT_COMMON),
 };
 
 /// `sort_scatter`: per run of `RUN_PIXELS` columns of a row, write each contribution into its voxel's
@@ -99,21 +102,21 @@ pub const SORT_SCAN: Kernel = Kernel {
 pub const SORT_SCATTER: Kernel = Kernel {
     name: "sort_scatter",
     body: include_str!("../sort_scatter.wgsl"),
-    uses_splat_common: true,
+    preamble: Some(SPLAT_COMMON),
 };
 
 /// `sort_apply`: per touched voxel, sort its run into paste order and apply it.
 pub const SORT_APPLY: Kernel = Kernel {
     name: "sort_apply",
     body: include_str!("../sort_apply.wgsl"),
-    uses_splat_common: true,
+    preamble: Some(SPLAT_COMMON),
 };
 
 /// `resolve_states`: voxel states to grey values when there is no hole filling.
 pub const RESOLVE_STATES: Kernel = Kernel {
     name: "resolve_states",
     body: include_str!("../resolve_states.wgsl"),
-    uses_splat_common: false,
+    preamble: Some(FILL_COMMON),
 };
 
 /// Every kernel.
