@@ -2,8 +2,9 @@
 //! literal sequential paster (`compound_sequential`, the loop of PLUS's `vtkIGSIOPasteSliceIntoVolume`
 //! in the engine's fixed point): on random frames, poses, masks, pixel-rejection thresholds and slab
 //! splits, every voxel's grey value and accumulation are identical; the order-free MEAN's sums of the
-//! CPU backend's walk equal the `compound_sum` kernel's mirror's; and a whole compounding run gives the
-//! same bytes on 1, 2 and 4 threads.
+//! CPU backend's walk equal the `compound_sum` kernel's mirror's; the CPU walk is checked in both its
+//! compilations (the clone chosen for this CPU, AVX2 where it has it, and the portable one); and a
+//! whole compounding run gives the same bytes on 1, 2 and 4 threads.
 
 #![allow(clippy::unwrap_used, missing_docs)]
 
@@ -15,6 +16,7 @@ use marus_engine::compound::{
     BackendChoice, CompoundConfig, Compounder, CompounderOptions, Compounding, FanMask, HoleFillingElement,
     Method, PixelMask, PlusOptimization,
 };
+use marus_engine::cpu::clones::Build;
 use marus_engine::cpu::compound_splat::compound_sequential;
 use marus_engine::cpu::compound_sum::compound_sum;
 use marus_engine::cpu::paste::{PasteScratch, paste_frame, sum_frame};
@@ -115,10 +117,11 @@ proptest! {
             let n = (slab[1] - slab[0]) as usize * plane;
             let mut sequential = vec![0u32; n];
             let zeroed = || (0..n).map(|_| AtomicU32::new(0)).collect::<Vec<_>>();
-            let (parallel, sorted, key) = (zeroed(), zeroed(), zeroed());
+            let (parallel, portable, sorted, key) = (zeroed(), zeroed(), zeroed(), zeroed());
             // The order-free sums: the owner-per-voxel walk against the `compound_sum` kernel's mirror,
             // adding every frame and then taking the first out again.
-            let (kernel_weighted, kernel_weight, walk_weighted, walk_weight) = (zeroed(), zeroed(), zeroed(), zeroed());
+            let (kernel_weighted, kernel_weight) = (zeroed(), zeroed());
+            let walks = [(Build::ForThisCpu, zeroed(), zeroed()), (Build::Portable, zeroed(), zeroed())];
             let mut placed = Vec::new();
             for pose in &poses {
                 let Some(mut p) = params_of(pose, &config) else { continue };
@@ -128,7 +131,8 @@ proptest! {
                 let mut plus = p;
                 plus.mode[2] = config.mask.reject_below();
                 compound_sequential(&plus, &pool, &rows, &mut sequential);
-                paste_frame(&p, bytes, &rows, &parallel, &mut scratch);
+                paste_frame(&p, bytes, &rows, &parallel, &mut scratch, Build::ForThisCpu);
+                paste_frame(&p, bytes, &rows, &portable, &mut scratch, Build::Portable);
                 paste_sorted(&p, &pool, &rows, &key, &sorted, &sort_buffers);
                 placed.push(p);
             }
@@ -140,16 +144,22 @@ proptest! {
             }
             for p in &sum_passes {
                 compound_sum(p, &pool, &rows, &kernel_weighted, &kernel_weight);
-                sum_frame(p, bytes, &rows, &walk_weighted, &walk_weight, &mut scratch);
+                for (build, walk_weighted, walk_weight) in &walks {
+                    sum_frame(p, bytes, &rows, walk_weighted, walk_weight, &mut scratch, *build);
+                }
             }
             let load = |v: &[AtomicU32]| v.iter().map(|a| a.load(Ordering::Relaxed)).collect::<Vec<_>>();
-            for (name, kernel, walk) in [("weight", &kernel_weight, &walk_weight), ("weighted", &kernel_weighted, &walk_weighted)] {
-                let differing = load(kernel).iter().zip(&load(walk)).filter(|(a, b)| a != b).count();
-                prop_assert_eq!(differing, 0, "order-free {}: {:?} slab {:?}", name, method, slab);
+            for (build, walk_weighted, walk_weight) in &walks {
+                for (name, kernel, walk) in [("weight", &kernel_weight, walk_weight), ("weighted", &kernel_weighted, walk_weighted)] {
+                    let differing = load(kernel).iter().zip(&load(walk)).filter(|(a, b)| a != b).count();
+                    prop_assert_eq!(differing, 0, "order-free {} ({:?}): {:?} slab {:?}", name, build, method, slab);
+                }
             }
             touched += sequential.iter().filter(|s| **s != 0).count();
             let differing = sequential.iter().zip(&load(&parallel)).filter(|(a, b)| a != b).count();
             prop_assert_eq!(differing, 0, "parallel: {:?}/{:?} slab {:?}", method, compounding, slab);
+            let differing = sequential.iter().zip(&load(&portable)).filter(|(a, b)| a != b).count();
+            prop_assert_eq!(differing, 0, "parallel, portable build: {:?}/{:?} slab {:?}", method, compounding, slab);
             let differing = sequential.iter().zip(&load(&sorted)).filter(|(a, b)| a != b).count();
             prop_assert_eq!(differing, 0, "sorted: {:?}/{:?} slab {:?}", method, compounding, slab);
             // The sorted paste leaves its keys cleared for the next frame.

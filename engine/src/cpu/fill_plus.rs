@@ -16,6 +16,7 @@
 
 use rayon::prelude::*;
 
+use super::clones::{Build, with_cpu_clones};
 use super::fill_holes::{self, SlabStates};
 use crate::layout::{FillElement, FillParams, STICKS, fill_kind, state_acc, state_value};
 
@@ -392,12 +393,7 @@ impl RowSticks {
             let (lo, hi) = if shift >= 0 { (0, nx - shift) } else { (-shift, nx) };
             let (lo, hi) = (lo as usize, hi as usize);
             let source = &source[(lo as isize + shift) as usize..(hi as isize + shift) as usize];
-            let step = (s as u16) << 8;
-            // Branch-free, so that it vectorises: a lane keeps its first hit.
-            for (f, &cell) in found[lo..hi].iter_mut().zip(source) {
-                let hit = u16::from(cell != 0).wrapping_neg() & u16::from(*f == 0).wrapping_neg();
-                *f |= (step | (cell & 0xFF)) & hit;
-            }
+            keep_first_hits(Build::ForThisCpu, &mut found[lo..hi], source, (s as u16) << 8);
         }
     }
 
@@ -445,5 +441,74 @@ impl RowSticks {
                 .fold(0u16, |g, n| g | (1 << n));
         }
         Some((sum_values / sum_weights) as u8 as u32)
+    }
+}
+
+with_cpu_clones! {
+    /// [`keep_first_hits_portable`], compiled as `build` says.
+    fn keep_first_hits = keep_first_hits_portable(found: &mut [u16], source: &[u16], step: u16);
+}
+
+/// One step of a stick search along a row: each voxel whose `found` is still empty takes `step` and the
+/// grey level of its `source` cell if that cell is known. Branch-free, so that it vectorises.
+#[expect(
+    clippy::inline_always,
+    reason = "the body of both compilations (with_cpu_clones!): the AVX2 clone compiles it only inlined"
+)]
+#[inline(always)]
+fn keep_first_hits_portable(found: &mut [u16], source: &[u16], step: u16) {
+    for (f, &cell) in found.iter_mut().zip(source) {
+        let hit = u16::from(cell != 0).wrapping_neg() & u16::from(*f == 0).wrapping_neg();
+        *f |= (step | (cell & 0xFF)) & hit;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The stick search's step gives the same marks in the clone chosen for this CPU and in the
+    /// portable compilation, on rows of every length up to a few vectors, with and without earlier hits.
+    #[test]
+    fn stick_step_clones_agree() {
+        let mut seed = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed
+        };
+        let mut hits = 0;
+        for n in 0..200 {
+            // A third of the cells known, a third of the voxels already found.
+            let source: Vec<u16> = (0..n)
+                .map(|_| {
+                    if next() % 3 == 0 {
+                        (next() % 256) as u16 | 0x100
+                    } else {
+                        0
+                    }
+                })
+                .collect();
+            let found: Vec<u16> = (0..n)
+                .map(|_| {
+                    if next() % 3 == 0 {
+                        (next() % 65536) as u16
+                    } else {
+                        0
+                    }
+                })
+                .collect();
+            let step = ((next() % 255 + 1) as u16) << 8;
+            let (mut for_cpu, mut portable) = (found.clone(), found.clone());
+            keep_first_hits(Build::ForThisCpu, &mut for_cpu, &source, step);
+            keep_first_hits(Build::Portable, &mut portable, &source, step);
+            assert_eq!(for_cpu, portable, "row of {n} voxels");
+            hits += for_cpu.iter().zip(&found).filter(|(a, b)| a != b).count();
+        }
+        assert!(
+            hits > 2000,
+            "only {hits} voxels took a step: the rows test too little"
+        );
     }
 }

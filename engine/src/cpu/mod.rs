@@ -13,6 +13,7 @@
 //! out of memory midway and insertion pays no page faults; a `scratch` of the same size exists only
 //! where a path needs one (the order-free sums, VNN, the gather mirrors).
 
+pub mod clones;
 pub mod compound_elect;
 pub mod compound_splat;
 pub mod compound_sum;
@@ -126,7 +127,14 @@ impl CpuKernels {
             // The pool packs pixel i into byte i % 4 of word i / 4, little-endian: on a little-endian
             // machine its bytes are the pixels in order.
             let pixels: &[u8] = bytemuck::cast_slice(&self.pool);
-            paste::paste_frame(p, pixels, &self.rows, &self.state[slab], &mut self.paste);
+            paste::paste_frame(
+                p,
+                pixels,
+                &self.rows,
+                &self.state[slab],
+                &mut self.paste,
+                clones::Build::ForThisCpu,
+            );
         } else {
             compound_elect::compound_elect(p, &self.pool, &self.rows, &self.scratch[slab]);
             compound_splat::compound_splat(p, &self.pool, &self.rows, &self.scratch[slab], &self.state[slab]);
@@ -146,6 +154,7 @@ impl CpuKernels {
                 &self.scratch[slab],
                 &self.state[slab],
                 &mut self.paste,
+                clones::Build::ForThisCpu,
             );
         } else {
             compound_sum::compound_sum(p, &self.pool, &self.rows, &self.scratch[slab], &self.state[slab]);

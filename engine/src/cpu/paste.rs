@@ -7,7 +7,7 @@
 //! applies its contributions in that order:
 //!
 //! ```text
-//!  the frame's extent along its longest volume axis, cut into parts:  | part 0 | part 1 | part 2 | ...
+//!  the frame's extent along a volume axis its rows cross least, cut into parts:  | part 0 | part 1 | ...
 //!  each part (in parallel): for every row, segment by segment, the columns whose voxel lies in the part
 //!          (a position is linear along a row, so they are one interval, whose ends move from row to
 //!          row by a fixed quotient and remainder: no division per row), pasted
@@ -35,6 +35,7 @@ use std::sync::atomic::{AtomicU32, Ordering};
 
 use rayon::prelude::*;
 
+use super::clones::{Build, with_cpu_clones};
 use super::compound_sum::FULL_WEIGHT;
 use super::splat_common::{
     ALL_COLUMNS, COMPOUNDING_MAX, COMPOUNDING_MEAN, INTERPOLATION_LINEAR, MIN_COMPOUND_WEIGHT, apply_linear,
@@ -99,14 +100,17 @@ fn image_corners(p: &SplatParams) -> [[i32; 3]; 4] {
     [(0, 0), (w, 0), (0, h), (w, h)].map(|(x, y)| pixel_position(p, x, y))
 }
 
-/// The parts of a frame: its voxel range along the volume axis where it spans most layers (positions
-/// are affine in the pixel, so the image corners bound it), cut into equal parts. `None` when the frame
-/// misses the slab.
+/// The parts of a frame: its voxel range (positions are affine in the pixel, so the image corners bound
+/// it) along one volume axis, cut into equal parts. The axis is the one along which a row spans the
+/// smallest share of the frame's layers, of those with layers enough for every part: a row then
+/// reaches one part or two rather than all of them, and is set up once per part it reaches (NN MEAN
+/// insertion 1.18-1.28x faster on 2 threads than cutting the axis of most layers, which is often the
+/// rows' own). `None` when the frame misses the slab.
 fn parts_of(p: &SplatParams, threads: usize) -> Option<Vec<Part>> {
     let lo = [0, 0, p.slab[0] as i32];
     let hi = [p.dims[0] as i32, p.dims[1] as i32, p.slab[1] as i32];
     let corners = image_corners(p);
-    let mut best: Option<(usize, i32, i32)> = None;
+    let mut ranges = [(0, 0); 3];
     for a in 0..3 {
         let at = corners.map(|c| c[a]);
         // Nearest voxels and trilinear corners both lie within one voxel of floor(position).
@@ -115,11 +119,21 @@ fn parts_of(p: &SplatParams, threads: usize) -> Option<Vec<Part>> {
         if first > last {
             return None;
         }
-        if best.is_none_or(|(_, f, l)| last - first > l - f) {
-            best = Some((a, first, last));
-        }
+        ranges[a] = (first, last);
     }
-    let (axis, first, last) = best?;
+    let layers = |a: usize| ranges[a].1 - ranges[a].0 + 1;
+    let wanted = (threads * PARTS_PER_THREAD) as i32 * MIN_PART_LAYERS;
+    // How many layers of axis a one row spans, against the frame's: the fewer, the fewer parts a row
+    // crosses, and each part a row reaches sets that row up once.
+    let row_share = |a: usize| {
+        let row = (i64::from(p.volume_from_image_x[a]).abs() * i64::from(p.image[0])) >> 14;
+        row as f64 / f64::from(layers(a))
+    };
+    let axis = (0..3)
+        .filter(|&a| layers(a) >= wanted)
+        .min_by(|&a, &b| row_share(a).total_cmp(&row_share(b)))
+        .or_else(|| (0..3).rev().max_by_key(|&a| layers(a)))?;
+    let (first, last) = ranges[axis];
     let layers = last - first + 1;
     let count = (threads * PARTS_PER_THREAD).min((layers / MIN_PART_LAYERS).max(1) as usize) as i32;
     let parts = (0..count)
@@ -143,6 +157,8 @@ trait Sink: Sync {
     /// Whether a pixel in both of a row's segments counts once (the sums, as the `compound_sum` kernel
     /// tests membership) rather than once per segment (PLUS's two loops).
     const UNION_OF_SEGMENTS: bool;
+    /// Which compilation of the vectorised loops the paste runs.
+    fn build(&self) -> Build;
     /// Consecutive pixels' `values` with their nearest voxels (`voxels`, [`OUTSIDE`] where the part
     /// does not own it).
     fn nearest(&self, p: &SplatParams, values: &[u8], voxels: &[u32]);
@@ -368,7 +384,7 @@ fn paste_row<S: Sink>(
             sink.linear_pixels(p, values, start, step, part);
             continue;
         }
-        nearest_voxels(p, part, start, step, values.len(), voxels);
+        nearest_voxels(sink.build(), p, part, start, step, values.len(), voxels);
         sink.nearest(p, values, voxels);
     }
 }
@@ -376,10 +392,27 @@ fn paste_row<S: Sink>(
 /// Marks a pixel whose nearest voxel the part does not own.
 const OUTSIDE: u32 = u32::MAX;
 
+with_cpu_clones! {
+    /// [`nearest_voxels_portable`], compiled as `build` says.
+    fn nearest_voxels = nearest_voxels_portable(
+        p: &SplatParams,
+        part: &Part,
+        start: [i32; 3],
+        step: [i32; 3],
+        n: usize,
+        voxels: &mut Vec<u32>,
+    );
+}
+
 /// The slab index of the nearest voxel of `n` consecutive pixels from fixed-point position `start`,
 /// `step` apart ([`OUTSIDE`] where the part does not own it): one pass without branches, which the
 /// compiler vectorises.
-fn nearest_voxels(
+#[expect(
+    clippy::inline_always,
+    reason = "the body of both compilations (with_cpu_clones!): the AVX2 clone compiles it only inlined"
+)]
+#[inline(always)]
+fn nearest_voxels_portable(
     p: &SplatParams,
     part: &Part,
     start: [i32; 3],
@@ -654,6 +687,18 @@ impl OpenCell {
     }
 }
 
+with_cpu_clones! {
+    /// [`paste_linear_runs_portable`], compiled as `build` says.
+    fn paste_linear_runs = paste_linear_runs_portable(
+        p: &SplatParams,
+        state: &[AtomicU32],
+        values: &[u8],
+        start: [i32; 3],
+        step: [i32; 3],
+        part: &Part,
+    );
+}
+
 /// Trilinear pixels, from `start` and `step` apart, into PLUS's running state. Consecutive pixels of a
 /// row often share a cell (several pixels per voxel at coarse spacings): its 8 corner states are loaded
 /// once, updated pixel by pixel in paste order, and stored when the row leaves the cell. A row's
@@ -661,7 +706,12 @@ impl OpenCell {
 /// loaded after the last one's are stored: every voxel still sees its contributions in PLUS's order.
 /// MAXIMUM and LATEST update a corner by a comparison and two selections; MEAN by PLUS's running
 /// quotient, a division.
-fn paste_linear_runs(
+#[expect(
+    clippy::inline_always,
+    reason = "the body of both compilations (with_cpu_clones!): the AVX2 clone compiles it only inlined"
+)]
+#[inline(always)]
+fn paste_linear_runs_portable(
     p: &SplatParams,
     state: &[AtomicU32],
     values: &[u8],
@@ -722,17 +772,22 @@ struct PlusState<'a> {
     state: &'a [AtomicU32],
     /// See [`PasteScratch::loads_ahead`].
     loads_ahead: bool,
+    build: Build,
 }
 
 impl Sink for PlusState<'_> {
     const UNION_OF_SEGMENTS: bool = false;
+
+    fn build(&self) -> Build {
+        self.build
+    }
 
     fn nearest(&self, p: &SplatParams, values: &[u8], voxels: &[u32]) {
         paste_nearest_runs(p, values, voxels, self.state, self.loads_ahead);
     }
 
     fn linear_pixels(&self, p: &SplatParams, values: &[u8], start: [i32; 3], step: [i32; 3], part: &Part) {
-        paste_linear_runs(p, self.state, values, start, step, part);
+        paste_linear_runs(self.build, p, self.state, values, start, step, part);
     }
 }
 
@@ -744,6 +799,7 @@ struct OrderFreeSums<'a> {
     weighted: &'a [AtomicU32],
     weight: &'a [AtomicU32],
     subtract: bool,
+    build: Build,
 }
 
 impl OrderFreeSums<'_> {
@@ -767,6 +823,10 @@ impl OrderFreeSums<'_> {
 impl Sink for OrderFreeSums<'_> {
     const UNION_OF_SEGMENTS: bool = true;
 
+    fn build(&self) -> Build {
+        self.build
+    }
+
     fn nearest(&self, p: &SplatParams, values: &[u8], voxels: &[u32]) {
         let reject_below = p.mode[2];
         for (index, pixels) in owned_runs(voxels) {
@@ -788,7 +848,7 @@ impl Sink for OrderFreeSums<'_> {
     }
 
     fn linear_pixels(&self, p: &SplatParams, values: &[u8], start: [i32; 3], step: [i32; 3], part: &Part) {
-        sum_linear_runs(p, self, values, start, step, part);
+        sum_linear_runs(self.build, p, self, values, start, step, part);
     }
 }
 
@@ -800,13 +860,30 @@ struct OpenSums {
     weighted: [u32; 8],
 }
 
+with_cpu_clones! {
+    /// [`sum_linear_runs_portable`], compiled as `build` says.
+    fn sum_linear_runs = sum_linear_runs_portable(
+        p: &SplatParams,
+        sums: &OrderFreeSums<'_>,
+        values: &[u8],
+        start: [i32; 3],
+        step: [i32; 3],
+        part: &Part,
+    );
+}
+
 /// Trilinear pixels, from `start` and `step` apart, into the order-free sums: as
 /// [`paste_linear_runs`], a cell's 8 corner sums are kept while the row stays in it and added once
 /// when it leaves. Integer sums commute, so they are the kernel's; a zero weight adds nothing, so every
 /// corner is added to without a test, which the compiler can vectorise. Its pixel walk repeats
 /// [`paste_linear_runs`]'s on purpose: shared as an iterator or as a function taking the per-pixel
 /// work as a closure, both loops measured 5-28 % slower.
-fn sum_linear_runs(
+#[expect(
+    clippy::inline_always,
+    reason = "the body of both compilations (with_cpu_clones!): the AVX2 clone compiles it only inlined"
+)]
+#[inline(always)]
+fn sum_linear_runs_portable(
     p: &SplatParams,
     sums: &OrderFreeSums<'_>,
     values: &[u8],
@@ -899,9 +976,15 @@ pub fn paste_frame(
     rows: &[RowSegments],
     state: &[AtomicU32],
     scratch: &mut PasteScratch,
+    build: Build,
 ) {
     let loads_ahead = scratch.loads_ahead(p, state.len());
-    paste_into(p, pixels, rows, &PlusState { state, loads_ahead }, scratch);
+    let sink = PlusState {
+        state,
+        loads_ahead,
+        build,
+    };
+    paste_into(p, pixels, rows, &sink, scratch);
 }
 
 /// Adds one frame to one slab's order-free sums (or takes it out, with the parameters' subtract flag),
@@ -913,11 +996,13 @@ pub fn sum_frame(
     weighted: &[AtomicU32],
     weight: &[AtomicU32],
     scratch: &mut PasteScratch,
+    build: Build,
 ) {
     let sums = OrderFreeSums {
         weighted,
         weight,
         subtract: p.mode[3] & SUBTRACT_FLAG == SUBTRACT_FLAG,
+        build,
     };
     paste_into(p, pixels, rows, &sums, scratch);
 }
@@ -1028,7 +1113,7 @@ mod tests {
                 let mut p = frame.params;
                 p.slab = [0, dims[2], 0, 0];
                 compound_sequential(&p, &pool, &rows, &mut sequential);
-                paste_frame(&p, bytes, &rows, &parallel, &mut scratch);
+                paste_frame(&p, bytes, &rows, &parallel, &mut scratch, Build::ForThisCpu);
                 assert_eq!(scratch.last_frame.map(|(_, ahead)| ahead), Some(true));
             }
             let touched = sequential.iter().filter(|s| **s != 0).count();
