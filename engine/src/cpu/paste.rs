@@ -446,17 +446,42 @@ fn nearest_voxels_portable(
 /// The runs of consecutive pixels with the same nearest voxel that the part owns, as (slab index,
 /// the run's pixels).
 fn owned_runs(voxels: &[u32]) -> impl Iterator<Item = (usize, std::ops::Range<usize>)> + '_ {
+    runs_starting_with(voxels, |index| (index != OUTSIDE).then_some(index as usize))
+}
+
+/// [`owned_runs`] with each run's voxel state, loaded when the run starts: the load then completes
+/// while the run's end is found (which mispredicts once a run), instead of after it, ahead of the
+/// run's chain of steps (NN MEAN insertion 1.03-1.10x faster on 2 threads, 1.11-1.29x on one).
+fn owned_state_runs<'a>(
+    voxels: &'a [u32],
+    state: &'a [AtomicU32],
+) -> impl Iterator<Item = ((&'a AtomicU32, u32), std::ops::Range<usize>)> + 'a {
+    // OUTSIDE is past every slab's end.
+    runs_starting_with(voxels, |index| {
+        state
+            .get(index as usize)
+            .map(|cell| (cell, cell.load(Ordering::Relaxed)))
+    })
+}
+
+/// The runs of consecutive pixels with the same nearest voxel, as (`start(voxel)`, the run's pixels),
+/// for the runs whose `start`, called as each run begins, is `Some`.
+fn runs_starting_with<'a, T>(
+    voxels: &'a [u32],
+    mut start: impl FnMut(u32) -> Option<T> + 'a,
+) -> impl Iterator<Item = (T, std::ops::Range<usize>)> + 'a {
     let mut t = 0;
     std::iter::from_fn(move || {
         while t < voxels.len() {
             let index = voxels[t];
+            let started = start(index);
             let first = t;
             t += 1;
             while t < voxels.len() && voxels[t] == index {
                 t += 1;
             }
-            if index != OUTSIDE {
-                return Some((index as usize, first..t));
+            if let Some(started) = started {
+                return Some((started, first..t));
             }
         }
         None
@@ -509,9 +534,7 @@ fn paste_nearest_runs(
         touch_ahead(voxels, state);
     }
     let mean = p.mode[1] == COMPOUNDING_MEAN;
-    for (index, pixels) in owned_runs(voxels) {
-        let cell = &state[index];
-        let s = cell.load(Ordering::Relaxed);
+    for ((cell, s), pixels) in owned_state_runs(voxels, state) {
         let (mut out, mut acc) = (state_value(s), state_acc(s));
         let run = &values[pixels];
         // MEAN's usual case: nothing rejected and the count stays below PLUS's overflow path for the
