@@ -19,7 +19,7 @@ use marus_engine::compound::{
 use marus_engine::cpu::clones::Build;
 use marus_engine::cpu::compound_splat::compound_sequential;
 use marus_engine::cpu::compound_sum::compound_sum;
-use marus_engine::cpu::paste::{PasteScratch, paste_frame, sum_frame};
+use marus_engine::cpu::paste::{PasteScratch, paste_frame, paste_frames, sum_frame};
 use marus_engine::cpu::sorted_paste::{SortBuffers, paste_sorted};
 use marus_engine::layout::{SUBTRACT_FLAG, SplatParams};
 use marus_engine::{GrayImage, TrackedFrame, VolumeGeometry};
@@ -88,8 +88,8 @@ proptest! {
     #![proptest_config(ProptestConfig { cases: 96, ..ProptestConfig::default() })]
 
     /// Three frames pasted one after the other into a split volume (one slab boundary at `split`):
-    /// the parallel paste, the sorted paste and PLUS's sequential loop agree on every state, byte for
-    /// byte.
+    /// the parallel paste (frame by frame, and the three as one batch), the sorted paste and PLUS's
+    /// sequential loop agree on every state, byte for byte.
     #[test]
     fn parallel_and_sorted_pastes_equal_plus_sequential_paste(
         (method, compounding) in methods(),
@@ -117,7 +117,7 @@ proptest! {
             let n = (slab[1] - slab[0]) as usize * plane;
             let mut sequential = vec![0u32; n];
             let zeroed = || (0..n).map(|_| AtomicU32::new(0)).collect::<Vec<_>>();
-            let (parallel, portable, sorted, key) = (zeroed(), zeroed(), zeroed(), zeroed());
+            let (parallel, portable, batched, sorted, key) = (zeroed(), zeroed(), zeroed(), zeroed(), zeroed());
             // The order-free sums: the owner-per-voxel walk against the `compound_sum` kernel's mirror,
             // adding every frame and then taking the first out again.
             let (kernel_weighted, kernel_weight) = (zeroed(), zeroed());
@@ -136,6 +136,7 @@ proptest! {
                 paste_sorted(&p, &pool, &rows, &key, &sorted, &sort_buffers);
                 placed.push(p);
             }
+            paste_frames(&placed, bytes, &rows, &batched, &mut scratch, Build::ForThisCpu);
             let mut sum_passes = placed.clone();
             if let Some(first) = placed.first() {
                 let mut out = *first;
@@ -158,6 +159,8 @@ proptest! {
             touched += sequential.iter().filter(|s| **s != 0).count();
             let differing = sequential.iter().zip(&load(&parallel)).filter(|(a, b)| a != b).count();
             prop_assert_eq!(differing, 0, "parallel: {:?}/{:?} slab {:?}", method, compounding, slab);
+            let differing = sequential.iter().zip(&load(&batched)).filter(|(a, b)| a != b).count();
+            prop_assert_eq!(differing, 0, "parallel, frames as one batch: {:?}/{:?} slab {:?}", method, compounding, slab);
             let differing = sequential.iter().zip(&load(&portable)).filter(|(a, b)| a != b).count();
             prop_assert_eq!(differing, 0, "parallel, portable build: {:?}/{:?} slab {:?}", method, compounding, slab);
             let differing = sequential.iter().zip(&load(&sorted)).filter(|(a, b)| a != b).count();

@@ -122,13 +122,14 @@ impl CpuKernels {
         (slab[1] - slab[0]) as usize * self.dims[0] as usize * self.dims[1] as usize
     }
 
-    fn splat(&mut self, slab: usize, p: &SplatParams) {
+    /// Pastes `frames`, in order, into slab `slab`.
+    fn splat(&mut self, slab: usize, frames: &[SplatParams]) {
         if cfg!(target_endian = "little") {
             // The pool packs pixel i into byte i % 4 of word i / 4, little-endian: on a little-endian
             // machine its bytes are the pixels in order.
             let pixels: &[u8] = bytemuck::cast_slice(&self.pool);
-            paste::paste_frame(
-                p,
+            paste::paste_frames(
+                frames,
                 pixels,
                 &self.rows,
                 &self.state[slab],
@@ -136,8 +137,16 @@ impl CpuKernels {
                 clones::Build::ForThisCpu,
             );
         } else {
-            compound_elect::compound_elect(p, &self.pool, &self.rows, &self.scratch[slab]);
-            compound_splat::compound_splat(p, &self.pool, &self.rows, &self.scratch[slab], &self.state[slab]);
+            for p in frames {
+                compound_elect::compound_elect(p, &self.pool, &self.rows, &self.scratch[slab]);
+                compound_splat::compound_splat(
+                    p,
+                    &self.pool,
+                    &self.rows,
+                    &self.scratch[slab],
+                    &self.state[slab],
+                );
+            }
         }
     }
 
@@ -291,11 +300,30 @@ impl Kernels for CpuKernels {
             self.ensure_scratch()?;
         }
         let mut bytes = 0u64;
-        for d in dispatches {
+        let mut next = 0;
+        while let Some(d) = dispatches.get(next) {
+            next += 1;
             match d {
-                Dispatch::Splat { slab, params, .. } => {
-                    self.splat(*slab, params);
-                    bytes += std::mem::size_of::<SplatParams>() as u64;
+                Dispatch::Splat { .. } => {
+                    // A stretch of splats: slabs are disjoint, so each slab's frames, in order, are
+                    // pasted as one batch.
+                    let start = next - 1;
+                    while matches!(dispatches.get(next), Some(Dispatch::Splat { .. })) {
+                        next += 1;
+                    }
+                    for slab in 0..self.state.len() {
+                        let frames: Vec<SplatParams> = dispatches[start..next]
+                            .iter()
+                            .filter_map(|d| match d {
+                                Dispatch::Splat { slab: s, params, .. } if *s == slab => Some(*params),
+                                _ => None,
+                            })
+                            .collect();
+                        if !frames.is_empty() {
+                            self.splat(slab, &frames);
+                        }
+                    }
+                    bytes += (next - start) as u64 * std::mem::size_of::<SplatParams>() as u64;
                 }
                 Dispatch::Sum { slab, params, .. } => {
                     self.sum(*slab, params);

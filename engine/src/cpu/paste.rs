@@ -3,12 +3,14 @@
 //!
 //! PLUS pastes a frame's pixels one after the other (rows, then each row's two segments, then columns),
 //! and MEAN's per-step integer rounding makes a voxel's value depend on the order of its contributions.
-//! Here a frame's voxels are shared out instead of its pixels, so that every voxel has one owner that
-//! applies its contributions in that order:
+//! Here the voxels are shared out instead of the pixels, so that every voxel has one owner that applies
+//! its contributions in that order:
 //!
 //! ```text
-//!  the frame's extent along a volume axis its rows cross least, cut into parts:  | part 0 | part 1 | ...
-//!  each part (in parallel): for every row, segment by segment, the columns whose voxel lies in the part
+//!  a batch of frames' extent along a volume axis their rows cross least, cut into parts of about
+//!  equal work:                                                     | part 0 | part 1 | part 2 | ...
+//!  each part (in parallel, no part waiting for another between frames): for every frame in order,
+//!          for every row, segment by segment, the columns whose voxel lies in the part
 //!          (a position is linear along a row, so they are one interval, whose ends move from row to
 //!          row by a fixed quotient and remainder: no division per row), pasted
 //!          straight into the volume, stepping the fixed-point position by the per-column change
@@ -44,10 +46,10 @@ use super::splat_common::{
 use crate::compound::mask::RowSegments;
 use crate::layout::{FIXED_ONE, SUBTRACT_FLAG, SplatParams, pack_state, state_acc, state_value};
 
-/// Parts per thread: more parts than threads let rayon balance frames whose pixels crowd into a few
-/// voxel layers of the cut axis (and a core taken by another process), but each part walks every row
-/// of the frame and sets up its own stretch of each: on 2 cores 4 measured 1.0-1.18x faster than 8,
-/// and 2 between 0.93x and 1.11x of 4.
+/// Parts per thread: more parts than threads let rayon balance parts whose work the even split of
+/// [`parts_of`] misjudges (and a core taken by another process), but each part walks every row of
+/// each frame that reaches it: on 2 cores 4 measured 1.0-1.18x faster than 8 (again 1.05x with the
+/// cut across rows), and 2 between 0.93x and 1.11x of 4.
 const PARTS_PER_THREAD: usize = 4;
 /// The thinnest part, in voxel layers: thinner parts would recompute too many trilinear border pixels.
 const MIN_PART_LAYERS: i32 = 4;
@@ -100,15 +102,17 @@ fn image_corners(p: &SplatParams) -> [[i32; 3]; 4] {
     [(0, 0), (w, 0), (0, h), (w, h)].map(|(x, y)| pixel_position(p, x, y))
 }
 
-/// The parts of a frame: its voxel range (positions are affine in the pixel, so the image corners bound
-/// it) along one volume axis, cut into equal parts. The axis is the one along which a row spans the
-/// smallest share of the frame's layers, of those with layers enough for every part: a row then
-/// reaches one part or two rather than all of them, and is set up once per part it reaches (NN MEAN
-/// insertion 1.18-1.28x faster on 2 threads than cutting the axis of most layers, which is often the
-/// rows' own). `None` when the frame misses the slab.
-fn parts_of(p: &SplatParams, threads: usize) -> Option<Vec<Part>> {
+/// The first and last voxel layer a frame reaches along each volume axis.
+type Layers = [(i32, i32); 3];
+
+/// A frame's [`Layers`], inside the volume and the slab (positions are affine in the pixel, so the
+/// image corners bound them). `None` when the frame misses the slab.
+fn frame_layers(p: &SplatParams) -> Option<Layers> {
     let lo = [0, 0, p.slab[0] as i32];
     let hi = [p.dims[0] as i32, p.dims[1] as i32, p.slab[1] as i32];
+    if p.image[0] == 0 || p.image[1] == 0 {
+        return None;
+    }
     let corners = image_corners(p);
     let mut ranges = [(0, 0); 3];
     for a in 0..3 {
@@ -121,26 +125,77 @@ fn parts_of(p: &SplatParams, threads: usize) -> Option<Vec<Part>> {
         }
         ranges[a] = (first, last);
     }
-    let layers = |a: usize| ranges[a].1 - ranges[a].0 + 1;
+    Some(ranges)
+}
+
+/// The parts of a batch of frames in one slab (`layers`: each frame's [`frame_layers`]): the batch's
+/// voxel range along one volume axis, cut into parts of about equal work.
+///
+/// - The axis is the one along which the frames' rows span the smallest share of the batch's layers,
+///   of those with layers enough for every part: a row then reaches one part or two rather than all
+///   of them, and is set up once per part it reaches (NN MEAN insertion 1.18-1.28x faster on 2
+///   threads than cutting the axis of most layers, which is often the rows' own).
+/// - The cuts split the frames' pixels evenly, each frame's spread evenly over its layers, since a
+///   sweep's frames crowd where the probe slowed and the parts of a batch run without waiting for each
+///   other.
+///
+/// `None` when no frame reaches the slab.
+fn parts_of(frames: &[(&SplatParams, Option<Layers>)], threads: usize) -> Option<Vec<Part>> {
+    let reaching = || frames.iter().filter_map(|(p, layers)| Some((*p, (*layers)?)));
+    let (p0, _) = reaching().next()?;
+    let lo = [0, 0, p0.slab[0] as i32];
+    let hi = [p0.dims[0] as i32, p0.dims[1] as i32, p0.slab[1] as i32];
+    let span = |a: usize| {
+        let first = reaching().map(|(_, r)| r[a].0).min().unwrap_or(0);
+        let last = reaching().map(|(_, r)| r[a].1).max().unwrap_or(-1);
+        (first, last)
+    };
+    let count_of = |layers: i32| (threads * PARTS_PER_THREAD).min((layers / MIN_PART_LAYERS).max(1) as usize);
+    let layers = |a: usize| span(a).1 - span(a).0 + 1;
     let wanted = (threads * PARTS_PER_THREAD) as i32 * MIN_PART_LAYERS;
-    // How many layers of axis a one row spans, against the frame's: the fewer, the fewer parts a row
-    // crosses, and each part a row reaches sets that row up once.
     let row_share = |a: usize| {
-        let row = (i64::from(p.volume_from_image_x[a]).abs() * i64::from(p.image[0])) >> 14;
-        row as f64 / f64::from(layers(a))
+        let rows: i64 = reaching()
+            .map(|(p, _)| (i64::from(p.volume_from_image_x[a]).abs() * i64::from(p.image[0])) >> 14)
+            .sum();
+        rows as f64 / f64::from(layers(a))
     };
     let axis = (0..3)
         .filter(|&a| layers(a) >= wanted)
         .min_by(|&a, &b| row_share(a).total_cmp(&row_share(b)))
         .or_else(|| (0..3).rev().max_by_key(|&a| layers(a)))?;
-    let (first, last) = ranges[axis];
-    let layers = last - first + 1;
-    let count = (threads * PARTS_PER_THREAD).min((layers / MIN_PART_LAYERS).max(1) as usize) as i32;
-    let parts = (0..count)
-        .map(|k| {
+    let (first, last) = span(axis);
+    // Each frame's pixels, spread evenly over its layers.
+    let mut work = vec![0.0f64; (last - first + 1) as usize];
+    for (p, r) in reaching() {
+        let (f, l) = r[axis];
+        let per_layer = f64::from(p.image[0]) * f64::from(p.image[1]) / f64::from(l - f + 1);
+        for w in &mut work[(f - first) as usize..=(l - first) as usize] {
+            *w += per_layer;
+        }
+    }
+    let count = count_of(last - first + 1);
+    let total: f64 = work.iter().sum();
+    let mut cuts = vec![first];
+    let mut done = 0.0;
+    for (i, w) in work.iter().enumerate() {
+        done += w;
+        let layer = first + i as i32 + 1;
+        let behind = cuts.len() as f64 * total / count as f64;
+        if cuts.len() < count
+            && done >= behind
+            && layer - cuts[cuts.len() - 1] >= MIN_PART_LAYERS
+            && last + 1 - layer >= MIN_PART_LAYERS
+        {
+            cuts.push(layer);
+        }
+    }
+    cuts.push(last + 1);
+    let parts = cuts
+        .windows(2)
+        .map(|c| {
             let (mut part_lo, mut part_hi) = (lo, hi);
-            part_lo[axis] = first + layers * k / count;
-            part_hi[axis] = first + layers * (k + 1) / count;
+            part_lo[axis] = c[0];
+            part_hi[axis] = c[1];
             Part {
                 lo: part_lo,
                 hi: part_hi,
@@ -1001,13 +1056,32 @@ pub fn paste_frame(
     scratch: &mut PasteScratch,
     build: Build,
 ) {
-    let loads_ahead = scratch.loads_ahead(p, state.len());
-    let sink = PlusState {
-        state,
-        loads_ahead,
-        build,
-    };
-    paste_into(p, pixels, rows, &sink, scratch);
+    paste_frames(std::slice::from_ref(p), pixels, rows, state, scratch, build);
+}
+
+/// Pastes frames, in order, into one slab's states (every `frames[i].slab` the same): the same states
+/// as [`paste_frame`] one frame after the other, but the batch is cut into parts once, and each part
+/// pastes every frame's pixels that reach it without waiting for the other parts between frames.
+pub fn paste_frames(
+    frames: &[SplatParams],
+    pixels: &[u8],
+    rows: &[RowSegments],
+    state: &[AtomicU32],
+    scratch: &mut PasteScratch,
+    build: Build,
+) {
+    let sinks: Vec<(&SplatParams, PlusState)> = frames
+        .iter()
+        .map(|p| {
+            let sink = PlusState {
+                state,
+                loads_ahead: scratch.loads_ahead(p, state.len()),
+                build,
+            };
+            (p, sink)
+        })
+        .collect();
+    paste_into(&sinks, pixels, rows, scratch);
 }
 
 /// Adds one frame to one slab's order-free sums (or takes it out, with the parameters' subtract flag),
@@ -1027,21 +1101,18 @@ pub fn sum_frame(
         subtract: p.mode[3] & SUBTRACT_FLAG == SUBTRACT_FLAG,
         build,
     };
-    paste_into(p, pixels, rows, &sums, scratch);
+    paste_into(&[(p, sums)], pixels, rows, scratch);
 }
 
 fn paste_into<S: Sink>(
-    p: &SplatParams,
+    frames: &[(&SplatParams, S)],
     pixels: &[u8],
     rows: &[RowSegments],
-    sink: &S,
     scratch: &mut PasteScratch,
 ) {
-    let h = p.image[1] as i32;
-    if h == 0 || p.image[0] == 0 {
-        return;
-    }
-    let Some(parts) = parts_of(p, rayon::current_num_threads()) else {
+    let layers: Vec<(&SplatParams, Option<Layers>)> =
+        frames.iter().map(|(p, _)| (*p, frame_layers(p))).collect();
+    let Some(parts) = parts_of(&layers, rayon::current_num_threads()) else {
         return;
     };
     scratch.voxels.resize_with(parts.len(), Vec::new);
@@ -1050,11 +1121,18 @@ fn paste_into<S: Sink>(
         .zip(&mut scratch.voxels[..])
         .with_max_len(1)
         .for_each(|(part, voxels)| {
-            let mut part_columns = PartColumns::new(p, part);
-            for y in 0..h {
-                let columns = part_columns.next_row();
-                if columns[0] <= columns[1] {
-                    paste_row(p, pixels, rows, PartRow { y, columns }, part, sink, voxels);
+            for ((p, sink), (_, reach)) in frames.iter().zip(&layers) {
+                let a = part.axis;
+                let Some(reach) = reach else { continue };
+                if reach[a].1 < part.lo[a] || reach[a].0 >= part.hi[a] {
+                    continue;
+                }
+                let mut part_columns = PartColumns::new(p, part);
+                for y in 0..p.image[1] as i32 {
+                    let columns = part_columns.next_row();
+                    if columns[0] <= columns[1] {
+                        paste_row(p, pixels, rows, PartRow { y, columns }, part, sink, voxels);
+                    }
                 }
             }
         });
