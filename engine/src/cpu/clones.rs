@@ -5,7 +5,8 @@
 //! [`with_cpu_clones!`] is also compiled for AVX2 (twice the lanes, a one-instruction multiply), and
 //! the `multiversion` crate picks that clone on a CPU that has AVX2, once, by CPUID. Both compile the
 //! same integer arithmetic, so they give the same bytes; [`Build::Portable`] runs the baseline one, for
-//! the tests that compare the two on a CPU with AVX2.
+//! the tests that compare the two on a CPU with AVX2. The one `unsafe` step, calling a function compiled
+//! for AVX2, is in `multiversion`'s generated dispatch, behind its CPUID check; this crate has none.
 
 /// Which compilation of a loop runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
