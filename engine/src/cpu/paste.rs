@@ -108,8 +108,7 @@ type Layers = [(i32, i32); 3];
 /// A frame's [`Layers`], inside the volume and the slab (positions are affine in the pixel, so the
 /// image corners bound them). `None` when the frame misses the slab.
 fn frame_layers(p: &SplatParams) -> Option<Layers> {
-    let lo = [0, 0, p.slab[0] as i32];
-    let hi = [p.dims[0] as i32, p.dims[1] as i32, p.slab[1] as i32];
+    let (lo, hi) = slab_box(p);
     if p.image[0] == 0 || p.image[1] == 0 {
         return None;
     }
@@ -128,6 +127,14 @@ fn frame_layers(p: &SplatParams) -> Option<Layers> {
     Some(ranges)
 }
 
+/// The voxels of `p`'s slab, as a box in volume coordinates: `lo` inclusive, `hi` exclusive.
+fn slab_box(p: &SplatParams) -> ([i32; 3], [i32; 3]) {
+    (
+        [0, 0, p.slab[0] as i32],
+        [p.dims[0] as i32, p.dims[1] as i32, p.slab[1] as i32],
+    )
+}
+
 /// The parts of a batch of frames in one slab (`layers`: each frame's [`frame_layers`]): the batch's
 /// voxel range along one volume axis, cut into parts of about equal work.
 ///
@@ -143,15 +150,14 @@ fn frame_layers(p: &SplatParams) -> Option<Layers> {
 fn parts_of(frames: &[(&SplatParams, Option<Layers>)], threads: usize) -> Option<Vec<Part>> {
     let reaching = || frames.iter().filter_map(|(p, layers)| Some((*p, (*layers)?)));
     let (p0, _) = reaching().next()?;
-    let lo = [0, 0, p0.slab[0] as i32];
-    let hi = [p0.dims[0] as i32, p0.dims[1] as i32, p0.slab[1] as i32];
-    let span = |a: usize| {
+    let (lo, hi) = slab_box(p0);
+    // The batch's layers along each axis.
+    let spans: Layers = std::array::from_fn(|a| {
         let first = reaching().map(|(_, r)| r[a].0).min().unwrap_or(0);
         let last = reaching().map(|(_, r)| r[a].1).max().unwrap_or(-1);
         (first, last)
-    };
-    let count_of = |layers: i32| (threads * PARTS_PER_THREAD).min((layers / MIN_PART_LAYERS).max(1) as usize);
-    let layers = |a: usize| span(a).1 - span(a).0 + 1;
+    });
+    let layers = |a: usize| spans[a].1 - spans[a].0 + 1;
     let wanted = (threads * PARTS_PER_THREAD) as i32 * MIN_PART_LAYERS;
     let row_share = |a: usize| {
         let rows: i64 = reaching()
@@ -163,7 +169,7 @@ fn parts_of(frames: &[(&SplatParams, Option<Layers>)], threads: usize) -> Option
         .filter(|&a| layers(a) >= wanted)
         .min_by(|&a, &b| row_share(a).total_cmp(&row_share(b)))
         .or_else(|| (0..3).rev().max_by_key(|&a| layers(a)))?;
-    let (first, last) = span(axis);
+    let (first, last) = spans[axis];
     // Each frame's pixels, spread evenly over its layers.
     let mut work = vec![0.0f64; (last - first + 1) as usize];
     for (p, r) in reaching() {
@@ -173,7 +179,7 @@ fn parts_of(frames: &[(&SplatParams, Option<Layers>)], threads: usize) -> Option
             *w += per_layer;
         }
     }
-    let count = count_of(last - first + 1);
+    let count = (threads * PARTS_PER_THREAD).min((layers(axis) / MIN_PART_LAYERS).max(1) as usize);
     let total: f64 = work.iter().sum();
     let mut cuts = vec![first];
     let mut done = 0.0;
